@@ -1,0 +1,50 @@
+"""The paper's model and schedule (Cultrera et al. 2020, §3.7; SPEC §1-2).
+
+Adam 1e-4, batch 64, 20 epochs, 264 x 600 input, all four box types, one
+attention head per command. Every other experiment imports this one and
+changes only what it names.
+"""
+
+import ml_collections
+
+BOX_TYPES = ("big_v", "big_h", "medium", "small")
+
+
+def get_config(arg=None):
+    del arg
+    c = ml_collections.ConfigDict()
+    c.seed = 0
+
+    c.model = ml_collections.ConfigDict()
+    # 'attention' (the paper's model), 'no_attention' (whole feature map),
+    # 'independent_rois' (one shared logit layer per RoI; ablation).
+    c.model.variant = "attention"
+    c.model.image_hw = (264, 600)
+    c.model.box_types = BOX_TYPES
+    c.model.pool_size = (4, 4)
+    c.model.head_sizes = (512, 128, 50, 10)
+    # 'float32' (faithful) or 'bfloat16': compute dtype; parameters stay float32.
+    c.model.compute_dtype = "float32"
+
+    c.data = ml_collections.ConfigDict()
+    # A folder of CoRL2017-layout HDF5 files (data_*.h5), or one with
+    # SeqTrain/ and SeqVal/ inside. Empty: the experiment decides (see README).
+    c.data.corl2017_dir = ""
+    # Where built datasets (TFDS array_record shards) go.
+    c.data.data_dir = "data/tfds"
+    c.data.drop_noisy = False  # drop frames recorded under injected steering noise
+    c.data.balance_commands = False
+    c.data.augment = False  # CIL-style photometric augmentation, on device
+    c.data.num_workers = 0
+    c.data.validation_fraction = 0.1  # share of files held out when only one folder is given
+
+    c.batch_size = 64
+    c.learning_rate = 1e-4
+    c.num_epochs = 20
+    c.num_train_steps = -1  # > 0 overrides num_epochs
+    c.log_every_steps = 50
+    c.eval_every_steps = 1000
+    c.checkpoint_every_steps = 1000
+    c.max_checkpoints_to_keep = 3
+    c.eval_batches = 20  # validation batches per evaluation (-1: the whole split)
+    return c
