@@ -11,6 +11,10 @@ ARGS       ?=
 CHECKPOINT ?=
 SUITE      ?= corl2017
 SWEEP      ?= paper_tables
+OUT        ?= data/sim_pictures
+EPISODES   ?= 10
+MANUAL_DIR ?=
+DATA_DIR   ?= data/tfds
 PYTEST_ARGS ?=
 
 .PHONY: install train eval test test-fast lint bench data collect sim-pictures explain sweep report clean
@@ -40,6 +44,17 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m benchmarks.run $(ARGS)
+
+# Build the corl2017 TFDS dataset (array_record) from a folder of CoRL2017 HDF5 files.
+data: $(STAMP)
+	$(PY) -m data_pipelines.corl2017.build --manual_dir=$(MANUAL_DIR) --data_dir=$(DATA_DIR) $(ARGS)
+
+# Collect CoRL2017-layout files with the simulator's expert.
+collect: $(STAMP)
+	$(PY) -m jaxdrive.sim.collect --out=$(OUT) --episodes=$(EPISODES) $(ARGS)
+
+sim-pictures: $(STAMP)
+	$(PY) -m jaxdrive.sim.pictures --out=$(OUT) $(ARGS)
 
 clean:
 	rm -rf workdirs benchmarks/results/*.json
