@@ -27,6 +27,9 @@ def get_config(arg=None):
     c.model.compute_dtype = "float32"
 
     c.data = ml_collections.ConfigDict()
+    # 'corl2017': a folder of CoRL2017 files (corl2017_dir); 'synthetic':
+    # small generated files, for smoke runs (see jaxdrive/data/sources.py).
+    c.data.source = "corl2017"
     # A folder of CoRL2017-layout HDF5 files (data_*.h5), or one with
     # SeqTrain/ and SeqVal/ inside. Empty: the experiment decides (see README).
     c.data.corl2017_dir = ""
@@ -37,6 +40,8 @@ def get_config(arg=None):
     c.data.augment = False  # CIL-style photometric augmentation, on device
     c.data.num_workers = 0
     c.data.validation_fraction = 0.1  # share of files held out when only one folder is given
+    c.data.synthetic_files = 4
+    c.data.synthetic_frames_per_file = 32
 
     c.batch_size = 64
     c.learning_rate = 1e-4
@@ -46,5 +51,7 @@ def get_config(arg=None):
     c.eval_every_steps = 1000
     c.checkpoint_every_steps = 1000
     c.max_checkpoints_to_keep = 3
+    # False (faithful): a NaN/Inf loss stops training, naming the step and files.
+    c.skip_nonfinite_batches = False
     c.eval_batches = 20  # validation batches per evaluation (-1: the whole split)
     return c

@@ -1,135 +1,197 @@
-"""Training and validation batches from CoRL2017-layout data.
+"""Training and validation batches from the corl2017 TFDS dataset, read with grain.
 
 Seam used by `train.py` and the evaluation:
   create_datasets(config) -> Datasets
-  Datasets.train: an iterator of batches with get_state() -> dict (JSON) and
-      set_state(dict), so a resumed run continues the exact example order.
-  Datasets.validation(): a fresh iterator over validation batches.
+  Datasets.train: an endless iterator of batches with get_state() -> dict (JSON)
+      and set_state(dict), so a resumed run continues the exact example order.
+  Datasets.validation(): a fresh finite iterator over the validation split in
+      order (the last batch may be smaller), or None when there is none.
 A batch is a dict of numpy arrays:
   frames  uint8   [B, 88, 200, 3]  camera frames as stored (upsampled on device)
   steer   float32 [B]              expert steering in [-1, 1]
   command int32   [B]              CoRL2017 command codes (0/2/3/4/5)
+  noise   bool    [B]              steering noise was injected
+  speed   float32 [B]              km/h
   file    str     [B]              source file name, frame int32 [B]: traceability
+
+The dataset is built from `config.data.corl2017_dir` into `config.data.data_dir`
+on first use (`data_pipelines.corl2017.prepare`), then read from its
+array_record shards. Training order: a seeded global shuffle of the kept
+examples, reshuffled every epoch (or, with `balance_commands`, one shuffled
+stream per head mixed in equal shares); batch k is the same whatever
+`num_workers` is, so the state is just the number of batches consumed.
 """
 
 import dataclasses
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
+import grain
 import numpy as np
 
-from jaxdrive.data import corl2017
+import data_pipelines.corl2017 as corl2017_tfds
+from jaxdrive import commands as commands_lib
 
-COL = corl2017.COLUMN
+# The split rule lives with the builder; re-exported for callers of the old reader.
+split_files = corl2017_tfds.split_files
+
+_STATE_VERSION = 1
 
 
-def split_files(folder, validation_fraction):
-    """(train_files, validation_files) for a CoRL2017 folder.
+def _to_batch(records):
+    """Records of the data source -> one batch dict (see the module docstring)."""
+    return {
+        "frames": np.stack([r["frame"] for r in records]),
+        "steer": np.asarray([r["steer"] for r in records], np.float32),
+        "command": np.asarray([r["command"] for r in records], np.int32),
+        "noise": np.asarray([r["noise"] for r in records], bool),
+        "speed": np.asarray([r["speed"] for r in records], np.float32),
+        "file": np.asarray([_text(r["file"]) for r in records]),
+        "frame": np.asarray([r["frame_index"] for r in records], np.int32),
+    }
 
-    With SeqTrain/ and SeqVal/ inside, those are the splits. Otherwise the
-    files are split deterministically: every k-th file (k = round(1 /
-    validation_fraction)), counting from the last, goes to validation.
+
+def _text(value):
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class _ReadBatch(grain.transforms.Map):
+    """Batch of example indices [B] -> batch dict; picklable for grain workers."""
+
+    source: object
+
+    def map(self, indices):
+        return _to_batch(self.source.__getitems__([int(i) for i in indices]))
+
+
+def kept_examples(index, drop_noisy):
+    """Indices of the examples used: all, or those without injected noise."""
+    keep = ~index["noise"] if drop_noisy else np.ones(len(index["noise"]), bool)
+    return np.flatnonzero(keep).astype(np.int64)
+
+
+def training_order(index, kept, seed, balance_commands):
+    """MapDataset of example indices, endless, deterministic given `seed`.
+
+    Plain: a global shuffle of `kept`, reshuffled each epoch. Balanced: one
+    such stream per head present in `kept`, mixed in equal shares, so every
+    window of batches holds each head's share (minor heads are oversampled).
     """
-    folder = Path(folder)
-    if (folder / "SeqTrain").is_dir():
-        train = corl2017.list_files(folder / "SeqTrain")
-        val = corl2017.list_files(folder / "SeqVal") if (folder / "SeqVal").is_dir() else []
-        return train, val
-    files = corl2017.list_files(folder)
-    if validation_fraction <= 0 or len(files) < 2:
-        return files, []
-    k = max(2, round(1 / validation_fraction))
-    val = [f for i, f in enumerate(reversed(files)) if i % k == 0]
-    return [f for f in files if f not in val], sorted(val)
+    if not balance_commands:
+        return grain.MapDataset.source(kept).shuffle(seed=seed).repeat()
+    heads = np.asarray(commands_lib.command_to_head(index["command"][kept]))
+    streams = [
+        grain.MapDataset.source(kept[heads == h]).shuffle(seed=seed + 7919 * (h + 1)).repeat()
+        for h in range(commands_lib.NUM_HEADS)
+        if (heads == h).any()
+    ]
+    return grain.MapDataset.mix(streams, weights=[1.0] * len(streams))
 
 
-def _load(files, drop_noisy):
-    frames, targets, names, idx = [], [], [], []
-    for path in files:
-        rgb, t = corl2017.read_file(path)
-        keep = np.ones(len(t), bool) if not drop_noisy else t[:, COL["noise"]] == 0
-        frames.append(rgb[keep])
-        targets.append(t[keep])
-        names += [Path(path).name] * int(keep.sum())
-        idx.append(np.nonzero(keep)[0])
-    return np.concatenate(frames), np.concatenate(targets), np.asarray(names), np.concatenate(idx)
+class TrainIterator(Iterator):
+    """Endless training batches; state = batches consumed plus the pipeline's identity."""
 
+    def __init__(self, batches, num_workers, identity):
+        self._batches, self._num_workers, self._identity = batches, num_workers, identity
+        self._consumed = 0
+        self._it = None
 
-class _ArrayIterator:
-    """Seeded epoch shuffles over in-memory arrays; state = (epoch, position)."""
-
-    def __init__(self, arrays, batch_size, seed, shuffle=True, repeat=True):
-        self.arrays, self.batch_size, self.seed = arrays, batch_size, seed
-        self.shuffle, self.repeat = shuffle, repeat
-        self.n = len(arrays[0])
-        self.epoch, self.position = 0, 0
-
-    def _order(self):
-        if not self.shuffle:
-            return np.arange(self.n)
-        return np.random.default_rng([self.seed, self.epoch]).permutation(self.n)
-
-    def __iter__(self):
-        return self
+    def _start(self):
+        ds = self._batches[self._consumed :].to_iter_dataset(
+            grain.ReadOptions(num_threads=4, prefetch_buffer_size=4)
+        )
+        if self._num_workers > 0:
+            ds = ds.mp_prefetch(grain.MultiprocessingOptions(num_workers=self._num_workers))
+        self._it = iter(ds)
 
     def __next__(self):
-        if self.position + self.batch_size > self.n:
-            if not self.repeat:
-                raise StopIteration
-            self.epoch, self.position = self.epoch + 1, 0
-        sel = self._order()[self.position : self.position + self.batch_size]
-        self.position += self.batch_size
-        frames, targets, names, idx = (a[sel] for a in self.arrays)
-        return {
-            "frames": frames,
-            "steer": targets[:, COL["steer"]].astype(np.float32),
-            "command": targets[:, COL["command"]].astype(np.int32),
-            "file": names,
-            "frame": idx.astype(np.int32),
-        }
+        if self._it is None:
+            self._start()
+        batch = next(self._it)
+        self._consumed += 1
+        return batch
 
     def get_state(self):
-        return {"epoch": self.epoch, "position": self.position, "seed": self.seed}
+        return {"version": _STATE_VERSION, "batches_consumed": self._consumed, **self._identity}
 
     def set_state(self, state):
-        self.epoch, self.position = int(state["epoch"]), int(state["position"])
+        saved = {k: state.get(k) for k in self._identity}
+        if saved != self._identity:
+            raise ValueError(
+                f"input pipeline state was saved by a different pipeline: saved {saved}, "
+                f"this one is {self._identity}; the example order cannot be continued"
+            )
+        self.close()
+        self._consumed = int(state["batches_consumed"])
+
+    def close(self):
+        if self._it is not None and hasattr(self._it, "close"):
+            self._it.close()
+        self._it = None
 
 
 @dataclasses.dataclass
 class Datasets:
-    train: Iterator
+    train: TrainIterator
     validation: Callable[[], Iterator] | None
     train_size: int
     validation_size: int
+    batch_size: int
+    builder: object = None
 
     @property
     def steps_per_epoch(self):
-        return max(1, self.train_size // self._batch_size)
-
-    _batch_size: int = 1
+        return max(1, self.train_size // self.batch_size)
 
 
 def create_datasets(config):
-    if not config.data.corl2017_dir:
+    """Builds the dataset if missing, then returns the grain pipelines (module docstring)."""
+    data = config.data
+    if not data.corl2017_dir:
         raise ValueError(
             "config.data.corl2017_dir is empty: point it at a folder of CoRL2017 HDF5 files, "
             "e.g. make train ARGS='--config.data.corl2017_dir=/path/to/CORL2017ImitationLearningData'"
         )
-    train_files, val_files = split_files(config.data.corl2017_dir, config.data.validation_fraction)
-    train = _load(train_files, config.data.drop_noisy)
-    if len(train[0]) < config.batch_size:
+    builder = corl2017_tfds.prepare(
+        data.corl2017_dir,
+        data.data_dir,
+        validation_fraction=data.validation_fraction,
+        skip_bad_files=data.get("skip_bad_files", False),
+    )
+    bs = config.batch_size
+
+    train_index = corl2017_tfds.load_example_index(builder, "train")
+    kept = kept_examples(train_index, data.drop_noisy)
+    if len(kept) < bs:
         raise ValueError(
-            f"{config.data.corl2017_dir}: {len(train[0])} training frames, fewer than "
-            f"config.batch_size={config.batch_size}"
+            f"{data.corl2017_dir}: {len(kept)} training frames, fewer than batch_size={bs}"
         )
-    train_it = _ArrayIterator(train, config.batch_size, config.seed)
+    source = builder.as_data_source(split="train")
+    order = training_order(train_index, kept, config.seed, data.balance_commands)
+    batches = order.batch(bs, drop_remainder=True).map(_ReadBatch(source))
+    identity = {
+        "dataset": builder.info.full_name,
+        "seed": int(config.seed),
+        "batch_size": int(bs),
+        "drop_noisy": bool(data.drop_noisy),
+        "balance_commands": bool(data.balance_commands),
+        "num_examples": int(len(kept)),
+    }
+    train = TrainIterator(batches, int(data.num_workers), identity)
+
     validation, val_size = None, 0
-    if val_files:
-        val = _load(val_files, config.data.drop_noisy)
-        val_size = len(val[0])
-        bs = min(config.batch_size, val_size)
+    if "validation" in builder.info.splits:
+        val_index = corl2017_tfds.load_example_index(builder, "validation")
+        val_kept = kept_examples(val_index, data.drop_noisy)
+        val_size = len(val_kept)
+    if val_size:
+        val_source = builder.as_data_source(split="validation")
+        val_batches = (
+            grain.MapDataset.source(val_kept).batch(bs, drop_remainder=False).map(_ReadBatch(val_source))
+        )
 
         def validation():
-            return _ArrayIterator(val, bs, 0, shuffle=False, repeat=False)
+            return iter(val_batches.to_iter_dataset(grain.ReadOptions(num_threads=4, prefetch_buffer_size=4)))
 
-    return Datasets(train_it, validation, len(train[0]), val_size, config.batch_size)
+    return Datasets(train, validation, len(kept), val_size, bs, builder)
+

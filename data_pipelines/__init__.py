@@ -1,0 +1,1 @@
+"""TensorFlow-datasets builders, one folder per dataset (`import data_pipelines.corl2017`)."""

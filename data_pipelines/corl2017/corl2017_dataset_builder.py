@@ -1,0 +1,347 @@
+"""corl2017: the CARLA CoRL2017 imitation-learning data as TFDS array_record shards.
+
+The data of Codevilla et al., "End-to-end driving via conditional imitation
+learning" (ICRA 2018), used by Cultrera et al. (CVPR-W 2020): 200 x 88 camera
+frames with the expert's controls and the high-level command (SPEC §3). The
+builder reads any folder in the CoRL2017 HDF5 layout (`jaxdrive.data.corl2017`),
+so the user's copy of the real data and the simulator's collector feed the
+same pipeline.
+
+Source (the manual directory) and splits:
+  * a folder with `SeqTrain/` (and optionally `SeqVal/`) inside: those are the
+    `train` and `validation` splits;
+  * any other folder of `data_*.h5` files: split by file with `split_files`
+    (every k-th file counting from the last, k = round(1 / validation_fraction),
+    goes to `validation`).
+
+One example is one frame: `frame` uint8 [88, 200, 3], the named targets, the
+whole 28-column `targets` row, and `file` / `frame_index` to trace it to its
+source. Every file is validated before anything is written; see `Builder`.
+
+Each source gets its own BuilderConfig, named by `source_config` after the
+folder and a hash of its absolute path, so two sources never share a dataset
+directory: `<data_dir>/corl2017/<config name>/<version>/`. Use `prepare`
+(or `python -m data_pipelines.corl2017.build`); read back with
+
+    import data_pipelines.corl2017  # registers 'corl2017' with TFDS
+    tfds.data_source(f"corl2017/{config_name}", data_dir=data_dir, split="train")
+"""
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import tensorflow_datasets as tfds
+from absl import logging
+
+from jaxdrive.data import corl2017
+
+VERSION = tfds.core.Version("1.0.0")
+RELEASE_NOTES = {
+    "1.0.0": "Initial release: one example per frame, all 28 target columns, "
+    "file name and frame index; array_record shards.",
+}
+MANUAL_DOWNLOAD_INSTRUCTIONS = """
+The CoRL2017 imitation-learning dataset (24 GB, CORL2017ImitationLearningData.tar.gz)
+is linked from https://github.com/carla-simulator/imitation-learning. Extract it and
+pass the folder holding SeqTrain/ and SeqVal/ as the manual directory:
+
+    make data MANUAL_DIR=/path/to/CORL2017ImitationLearningData DATA_DIR=data/tfds
+
+Any folder of CoRL2017-layout files (data_*.h5, e.g. written by `make collect`) works too.
+"""
+
+SKIPPED_REPORT = "skipped_files.json"
+SOURCE_MANIFEST = "source_files.json"
+# Per split, in example order: the command code and noise flag of every example,
+# so the input pipeline can filter and balance without reading frames.
+EXAMPLE_INDEX = "example_index.npz"
+COL = corl2017.COLUMN
+
+
+def split_files(folder, validation_fraction):
+    """(train_files, validation_files): the split rule of this builder.
+
+    With SeqTrain/ inside `folder`, SeqTrain and SeqVal (if present) are the
+    splits. Otherwise the sorted `data_*.h5` files are split deterministically
+    by file: every k-th file (k = max(2, round(1 / validation_fraction))),
+    counting from the last, goes to validation; validation_fraction <= 0 or a
+    single file gives no validation split.
+    """
+    folder = Path(folder)
+    if (folder / "SeqTrain").is_dir():
+        train = corl2017.list_files(folder / "SeqTrain")
+        val = corl2017.list_files(folder / "SeqVal") if (folder / "SeqVal").is_dir() else []
+        return train, val
+    files = corl2017.list_files(folder)
+    if validation_fraction <= 0 or len(files) < 2:
+        return files, []
+    k = max(2, round(1 / validation_fraction))
+    val = {f for i, f in enumerate(reversed(files)) if i % k == 0}
+    return [f for f in files if f not in val], sorted(val)
+
+
+def _uses_fraction(folder):
+    return not (Path(folder) / "SeqTrain").is_dir()
+
+
+@dataclasses.dataclass(eq=False)
+class Corl2017Config(tfds.core.BuilderConfig):
+    """One source folder. `source_dir` empty: the download config's manual_dir as given."""
+
+    source_dir: str = ""
+    validation_fraction: float = 0.1
+
+
+def source_config(manual_dir, validation_fraction=0.1):
+    """The BuilderConfig for a source folder: name = folder slug + hash of its real path.
+
+    The fraction is part of the identity only where it is used (no SeqTrain/).
+    """
+    real = os.path.realpath(manual_dir)
+    key = real if not _uses_fraction(real) else f"{real}|{float(validation_fraction)!r}"
+    slug = re.sub(r"[^a-z0-9]+", "_", Path(real).name.lower()).strip("_")[:40] or "root"
+    name = f"{slug}_{hashlib.sha1(key.encode()).hexdigest()[:10]}"
+    return Corl2017Config(
+        name=name,
+        description=f"CoRL2017-layout files from {real}"
+        + (f" (validation_fraction={validation_fraction})" if _uses_fraction(real) else ""),
+        source_dir=real,
+        validation_fraction=float(validation_fraction),
+    )
+
+
+class Builder(tfds.core.GeneratorBasedBuilder):
+    """CoRL2017 frames, one example per frame, validated before writing.
+
+    Before any example is written every file is checked with
+    `corl2017.validate_file` (keys, shapes, dtypes, finite targets, command
+    codes; truncated and non-HDF5 files included). Bad files stop the build
+    with one error naming each of them and what is wrong, unless
+    `skip_bad_files=True`: then they are left out and listed, with the frames
+    they held, in `skipped_files.json` beside the shards. The files used are
+    listed in `source_files.json`. Examples are written in file and frame
+    order (no TFDS shuffling), so building twice gives identical shards.
+    """
+
+    VERSION = VERSION
+    RELEASE_NOTES = RELEASE_NOTES
+    MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
+
+    def __init__(self, *, skip_bad_files=False, **kwargs):
+        self.skip_bad_files = skip_bad_files
+        super().__init__(**kwargs)
+
+    def _info(self):
+        scalar = lambda dtype, doc: tfds.features.Tensor(shape=(), dtype=dtype, doc=doc)  # noqa: E731
+        return self.dataset_info_from_configs(
+            features=tfds.features.FeaturesDict(
+                {
+                    "frame": tfds.features.Tensor(
+                        shape=corl2017.FRAME_SHAPE, dtype=np.uint8, doc="camera frame (H, W, RGB)"
+                    ),
+                    "steer": scalar(np.float32, "expert steering in [-1, 1] (column 0)"),
+                    "gas": scalar(np.float32, "throttle in [0, 1] (column 1)"),
+                    "brake": scalar(np.float32, "brake in [0, 1] (column 2)"),
+                    "speed": scalar(np.float32, "speed in km/h (column 10)"),
+                    "command": scalar(np.int32, "high-level command code 0/2/3/4/5 (column 24)"),
+                    "noise": scalar(np.bool_, "steering noise was injected (column 25 != 0)"),
+                    "camera": scalar(np.float32, "camera id (column 26)"),
+                    "camera_angle": scalar(np.float32, "camera angle (column 27)"),
+                    "targets": tfds.features.Tensor(
+                        shape=(corl2017.NUM_TARGETS,), dtype=np.float32,
+                        doc="the whole targets row, columns as corl2017.TARGET_COLUMNS",
+                    ),
+                    "file": tfds.features.Text(doc="source file name, e.g. data_00042.h5"),
+                    "frame_index": scalar(np.int32, "frame index within the source file"),
+                }
+            ),
+            supervised_keys=None,
+            homepage="https://github.com/carla-simulator/imitation-learning",
+            disable_shuffling=True,
+        )
+
+    def _source_dir(self, dl_manager):
+        config = self.builder_config
+        manual = Path(dl_manager.manual_dir)
+        if config is not None and config.source_dir:
+            if os.path.realpath(manual) != config.source_dir:
+                raise ValueError(
+                    f"config {config.name} is for {config.source_dir}, but the manual dir is "
+                    f"{manual}; use source_config(manual_dir) to name the dataset"
+                )
+        return manual
+
+    def _split_generators(self, dl_manager):
+        source = self._source_dir(dl_manager)
+        fraction = self.builder_config.validation_fraction if self.builder_config else 0.1
+        train, val = split_files(source, fraction)
+        splits = {"train": train, "validation": val}
+        good, bad = validate_files([f for files in splits.values() for f in files])
+        if bad and not self.skip_bad_files:
+            raise BadFilesError(bad)
+        out = Path(self.data_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        manifest = {
+            "source_dir": os.path.realpath(source),
+            "splits": {
+                name: [{"file": Path(f).name, "size": Path(f).stat().st_size,
+                        "frames": good[str(f)]} for f in files if str(f) in good]
+                for name, files in splits.items()
+            },
+        }  # fmt: skip
+        (out / SOURCE_MANIFEST).write_text(json.dumps(manifest, indent=1))
+        _write_example_index(out / EXAMPLE_INDEX, splits, good)
+        if bad:
+            report = skipped_report(bad)
+            (out / SKIPPED_REPORT).write_text(json.dumps(report, indent=1))
+            logging.warning(
+                "skip_bad_files: left out %d bad file(s) (%d frames): %s",
+                len(bad), report["skipped_frames"], ", ".join(Path(p).name for p in bad),
+            )
+        return {
+            name: self._generate_examples([f for f in files if str(f) in good])
+            for name, files in splits.items()
+            if any(str(f) in good for f in files)
+        }
+
+    def _generate_examples(self, files):
+        for path in files:
+            rgb, targets = corl2017.read_file(path, validate=False)
+            name = Path(path).name
+            for i in range(len(rgb)):
+                t = targets[i]
+                yield f"{name}:{i:04d}", {
+                    "frame": rgb[i],
+                    "steer": t[COL["steer"]],
+                    "gas": t[COL["gas"]],
+                    "brake": t[COL["brake"]],
+                    "speed": t[COL["speed"]],
+                    "command": np.int32(t[COL["command"]]),
+                    "noise": bool(t[COL["noise"]] != 0),
+                    "camera": t[COL["camera"]],
+                    "camera_angle": t[COL["camera_angle"]],
+                    "targets": t,
+                    "file": name,
+                    "frame_index": np.int32(i),
+                }
+
+
+def _write_example_index(path, splits, good):
+    arrays = {}
+    for name, files in splits.items():
+        targets = [corl2017.read_targets(f) for f in files if str(f) in good]
+        t = np.concatenate(targets) if targets else np.zeros((0, corl2017.NUM_TARGETS), np.float32)
+        arrays[f"{name}/command"] = t[:, COL["command"]].astype(np.int32)
+        arrays[f"{name}/noise"] = t[:, COL["noise"]] != 0
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def load_example_index(builder, split):
+    """{'command': int32 [n], 'noise': bool [n]} for the examples of `split`, in order."""
+    path = Path(builder.data_dir) / EXAMPLE_INDEX
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing: rebuild the dataset with this builder")
+    with np.load(path) as z:
+        return {"command": z[f"{split}/command"], "noise": z[f"{split}/noise"]}
+
+
+class BadFilesError(ValueError):
+    """Some source files failed validation; the message lists each with its problem."""
+
+    def __init__(self, bad):
+        self.bad = dict(bad)
+        lines = "\n".join(f"  {err}" for err in self.bad.values())
+        super().__init__(
+            f"{len(self.bad)} bad CoRL2017 file(s), nothing was built:\n{lines}\n"
+            "Fix or remove them, or build with skip_bad_files=True "
+            "(make data ... ARGS=--skip_bad_files) to leave them out."
+        )
+
+
+def validate_files(files):
+    """({path: num_frames} of good files, {path: CorruptFileError} of bad ones)."""
+    good, bad = {}, {}
+    for f in files:
+        try:
+            good[str(f)] = corl2017.validate_file(f).num_frames
+        except corl2017.CorruptFileError as e:
+            bad[str(f)] = e
+    return good, bad
+
+
+def _frames_in(path):
+    """How many frames a bad file claims to hold (0 if it cannot say)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return int(f["rgb"].shape[0]) if "rgb" in f and f["rgb"].ndim else 0
+    except Exception:  # noqa: BLE001 - a bad file may fail in any way here
+        return 0
+
+
+def skipped_report(bad):
+    files = [
+        {"file": str(p), "field": e.field, "problem": e.problem, "frames": _frames_in(p)}
+        for p, e in bad.items()
+    ]
+    return {"skipped_files": len(files), "skipped_frames": sum(f["frames"] for f in files),
+            "files": files}  # fmt: skip
+
+
+def dataset_dir(manual_dir, data_dir, validation_fraction=0.1):
+    """Where `prepare` puts the dataset built from `manual_dir`."""
+    config = source_config(manual_dir, validation_fraction)
+    return Path(data_dir) / "corl2017" / config.name / str(VERSION)
+
+
+def prepare(manual_dir, data_dir, validation_fraction=0.1, skip_bad_files=False, overwrite=False):
+    """Builds (once) and returns the builder of the dataset made from `manual_dir`.
+
+    A dataset already built for this source is reused after checking that the
+    source's files (names and sizes) are still those it was built from.
+    """
+    config = source_config(manual_dir, validation_fraction)
+    builder = Builder(config=config, data_dir=os.fspath(data_dir), skip_bad_files=skip_bad_files)
+    built = (Path(builder.data_dir) / "dataset_info.json").exists()
+    if built and not overwrite:
+        _check_source_unchanged(builder, manual_dir, validation_fraction)
+        return builder
+    mode = tfds.download.GenerateMode.REUSE_DATASET_IF_EXISTS
+    if overwrite:
+        mode = tfds.download.GenerateMode.REUSE_CACHE_IF_EXISTS
+    builder.download_and_prepare(
+        file_format="array_record",
+        download_config=tfds.download.DownloadConfig(
+            manual_dir=os.fspath(manual_dir), download_mode=mode
+        ),
+    )
+    return builder
+
+
+def _check_source_unchanged(builder, manual_dir, validation_fraction):
+    path = Path(builder.data_dir) / SOURCE_MANIFEST
+    if not path.exists():
+        return
+    recorded = json.loads(path.read_text())["splits"]
+    skipped = Path(builder.data_dir) / SKIPPED_REPORT
+    skipped = {Path(f["file"]).name for f in json.loads(skipped.read_text())["files"]} if (
+        skipped.exists()) else set()  # fmt: skip
+    train, val = split_files(manual_dir, validation_fraction)
+    now = {
+        name: [(Path(f).name, Path(f).stat().st_size) for f in files if Path(f).name not in skipped]
+        for name, files in (("train", train), ("validation", val))
+    }
+    then = {name: [(f["file"], f["size"]) for f in recorded.get(name, [])] for name in now}
+    if now != then:
+        raise ValueError(
+            f"{manual_dir} changed since its dataset was built in {builder.data_dir} "
+            "(files added, removed or resized); rebuild it with "
+            "`python -m data_pipelines.corl2017.build --overwrite ...`"
+        )

@@ -1,0 +1,9 @@
+"""Paper comparison: the 'independent_rois' variant (SPEC §1 Variants); all else as `paper`."""
+
+from experiments import paper
+
+
+def get_config(arg=None):
+    config = paper.get_config(arg)
+    config.model.variant = "independent_rois"
+    return config

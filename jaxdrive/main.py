@@ -1,0 +1,42 @@
+"""Command line: flags -> `train_and_evaluate(config, workdir)` or the evaluation.
+
+  python -m jaxdrive.main --mode=train --config=experiments/paper.py --workdir=DIR \
+      [--config.batch_size=32 ...]
+  python -m jaxdrive.main --mode=eval --workdir=DIR [--checkpoint=STEP] [--suite=corl2017]
+"""
+
+import jax
+from absl import app, flags, logging
+from ml_collections import config_flags
+
+FLAGS = flags.FLAGS
+flags.DEFINE_enum("mode", "train", ["train", "eval"], "What to run.")
+flags.DEFINE_string("workdir", None, "Directory for checkpoints and results.", required=True)
+flags.DEFINE_string("checkpoint", None, "Step to evaluate (default: the latest).")
+flags.DEFINE_string("suite", "corl2017", "Closed-loop benchmark suite for --mode=eval.")
+config_flags.DEFINE_config_file("config", None, "Experiment config file (experiments/*.py).", lock_config=True)
+
+
+def main(argv):
+    if len(argv) > 1:
+        raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
+    # absl's default INFO level drowns the progress bar in orbax's messages;
+    # --verbosity=0 brings them back.
+    if not FLAGS["verbosity"].present:
+        logging.set_verbosity(logging.WARNING)
+    print(f"JAX devices: {jax.devices()}", flush=True)
+    if FLAGS.mode == "train":
+        if FLAGS.config is None:
+            raise app.UsageError("--config=experiments/NAME.py is required for training")
+        from jaxdrive import train
+
+        train.train_and_evaluate(FLAGS.config, FLAGS.workdir)
+    else:
+        from jaxdrive.evaluation import evaluate
+
+        step = int(FLAGS.checkpoint) if FLAGS.checkpoint else None
+        evaluate.evaluate(FLAGS.workdir, step=step, suite=FLAGS.suite)
+
+
+if __name__ == "__main__":
+    app.run(main)
