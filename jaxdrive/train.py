@@ -82,7 +82,7 @@ def train_step(apply_raw, tx, config, state, batch, key):
         return steer_loss(outputs, batch["steer"]), outputs
 
     (loss, outputs), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
-    grad_norm = optax.global_norm(grads)
+    grad_norm = optax.tree.norm(grads)
     finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
     updates, opt_state = tx.update(grads, state.opt_state, state.params)
     params = optax.apply_updates(state.params, updates)

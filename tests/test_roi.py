@@ -1,0 +1,96 @@
+"""The fixed RoI grid (SPEC §1) and RoI max pooling against a plain NumPy Fast R-CNN loop."""
+
+import jax
+import numpy as np
+import pytest
+
+from jaxdrive.models import roi
+
+SIZES = {"big_v": (264, 300), "big_h": (132, 600), "medium": (132, 300), "small": (132, 150)}
+COUNTS = {"big_v": 2, "big_h": 6, "medium": 8, "small": 32}
+
+
+def test_grid_has_48_boxes_by_type_inside_the_image():
+    boxes = roi.roi_grid()
+    types = roi.boxes_type_index()
+    assert boxes.shape == (48, 4)
+    for i, name in enumerate(roi.BOX_TYPES):
+        sel = boxes[types == i]
+        assert len(sel) == COUNTS[name]
+        np.testing.assert_allclose(sel[:, 3] - sel[:, 1], SIZES[name][0])
+        np.testing.assert_allclose(sel[:, 2] - sel[:, 0], SIZES[name][1])
+    assert (boxes[:, :2] >= 0).all() and (boxes[:, 2] <= 600).all() and (boxes[:, 3] <= 264).all()
+
+
+def test_grid_placement_and_order():
+    boxes = roi.roi_grid()
+    np.testing.assert_allclose(boxes[:2], [[0, 0, 300, 264], [300, 0, 600, 264]])
+    np.testing.assert_allclose(boxes[2:8, 1], np.linspace(0, 132, 6), rtol=1e-6)
+    medium = boxes[8:16]
+    np.testing.assert_allclose(medium[:, 0], [0, 100, 200, 300] * 2)
+    np.testing.assert_allclose(medium[:, 1], [0] * 4 + [132] * 4)
+    small = boxes[16:]
+    np.testing.assert_allclose(small[:16, 0], np.arange(0, 451, 30))  # the paper's 30 px stride
+    np.testing.assert_allclose(small[:, 1], [0] * 16 + [132] * 16)
+
+
+@pytest.mark.parametrize("dropped", roi.BOX_TYPES)
+def test_ablation_drops_exactly_its_type(dropped):
+    kept = tuple(t for t in roi.BOX_TYPES if t != dropped)
+    boxes = roi.roi_grid((264, 600), kept)
+    full, types = roi.roi_grid(), roi.boxes_type_index()
+    np.testing.assert_array_equal(boxes, full[types != roi.BOX_TYPES.index(dropped)])
+    assert len(boxes) == 48 - COUNTS[dropped]
+
+
+@pytest.mark.parametrize("box_types", [(), ("big", "small"), ("small", "small")])
+def test_bad_box_types_are_clear_errors(box_types):
+    with pytest.raises(ValueError, match="box_types"):
+        roi.roi_grid((264, 600), box_types)
+
+
+def _round_half_away(v):
+    return int(np.sign(v) * np.floor(abs(v) + 0.5))
+
+
+def reference_roi_pool(features, boxes, output_size=(4, 4)):
+    """torchvision ops.roi_pool (CPU kernel), spatial_scale=1, written as plain loops."""
+    b, height, width, c = features.shape
+    ph_n, pw_n = output_size
+    out = np.zeros((b, len(boxes), ph_n, pw_n, c), features.dtype)
+    for i, (x0, y0, x1, y1) in enumerate(np.asarray(boxes, np.float32)):
+        sw, sh, ew, eh = (_round_half_away(v) for v in (x0, y0, x1, y1))
+        roi_w, roi_h = max(ew - sw + 1, 1), max(eh - sh + 1, 1)
+        bin_h = np.float32(roi_h) / np.float32(ph_n)
+        bin_w = np.float32(roi_w) / np.float32(pw_n)
+        for ph in range(ph_n):
+            for pw in range(pw_n):
+                hs = min(max(int(np.floor(np.float32(ph) * bin_h)) + sh, 0), height)
+                he = min(max(int(np.ceil(np.float32(ph + 1) * bin_h)) + sh, 0), height)
+                ws = min(max(int(np.floor(np.float32(pw) * bin_w)) + sw, 0), width)
+                we = min(max(int(np.ceil(np.float32(pw + 1) * bin_w)) + sw, 0), width)
+                if he <= hs or we <= ws:
+                    continue
+                out[:, i, ph, pw] = features[:, hs:he, ws:we].max(axis=(1, 2))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_roi_max_pool_equals_reference_on_random_boxes(seed):
+    rng = np.random.default_rng(seed)
+    features = rng.normal(size=(2, 26, 68, 3)).astype(np.float32)
+    x = rng.uniform(-6, 74, (30, 2))
+    y = rng.uniform(-4, 30, (30, 2))
+    boxes = np.stack([x.min(1), y.min(1), x.max(1), y.max(1)], 1).astype(np.float32)
+    boxes[:5, 2] = boxes[:5, 0] - 2  # malformed boxes: forced to one cell
+    got = np.asarray(jax.jit(roi.roi_max_pool)(features, boxes))
+    np.testing.assert_array_equal(got, reference_roi_pool(features, boxes))
+
+
+def test_roi_max_pool_on_the_paper_grid():
+    rng = np.random.default_rng(3)
+    features = rng.normal(size=(1, 26, 68, 4)).astype(np.float32)
+    boxes = roi.image_to_feature_boxes(roi.roi_grid(), (264, 600), (26, 68))
+    got = np.asarray(roi.roi_max_pool(features, boxes))
+    assert got.shape == (1, 48, 4, 4, 4)
+    np.testing.assert_array_equal(got, reference_roi_pool(features, boxes))
