@@ -53,5 +53,7 @@ def get_config(arg=None):
     c.max_checkpoints_to_keep = 3
     # False (faithful): a NaN/Inf loss stops training, naming the step and files.
     c.skip_nonfinite_batches = False
+    # Data parallel over all devices: replicated Adam state (False) or split along 'data'.
+    c.shard_optimizer_state = False
     c.eval_batches = 20  # validation batches per evaluation (-1: the whole split)
     return c

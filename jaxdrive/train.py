@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from jaxdrive import checkpoint as ckpt
 from jaxdrive import commands as commands_lib
-from jaxdrive import input_pipeline, models
+from jaxdrive import input_pipeline, models, parallel
 from jaxdrive.data import sources
 from jaxdrive.models import preprocess
 
@@ -34,6 +34,10 @@ class TrainState:
     step: jax.Array
     params: dict
     opt_state: optax.OptState
+
+
+# With skip_nonfinite_batches, more non-finite batches than this in a row stop the run.
+MAX_CONSECUTIVE_SKIPS = 20
 
 
 class NonFiniteError(FloatingPointError):
@@ -160,7 +164,9 @@ class _Preemption:
 
 def _write_bad_batch(workdir, step, batch):
     path = Path(workdir) / f"nonfinite_batch_step{step}.npz"
-    np.savez_compressed(path, **{k: np.asarray(v) for k, v in batch.items()})
+    # 'file' is savez's own argument name: the source file names go in as 'source_file'.
+    arrays = {("source_file" if k == "file" else k): np.asarray(v) for k, v in batch.items()}
+    np.savez_compressed(path, **arrays)
     return path
 
 
@@ -175,27 +181,38 @@ def train_and_evaluate(config, workdir):
 
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
+    main_process = parallel.is_main_process()
+    mesh = parallel.data_mesh()
+    parallel.per_device_batch(config.batch_size, mesh)  # a clear error when it does not divide
     config = sources.prepare(config, workdir)
-    datasets = input_pipeline.create_datasets(config)
+    datasets = create_process_datasets(config, mesh)
     total_steps = num_train_steps(config, datasets.steps_per_epoch)
 
     key = jax.random.PRNGKey(config.seed)
     init_key, step_key = jax.random.split(key)
     apply_fn, tx, state = create_train_state(config, init_key)
+    shardings = parallel.state_shardings(state, mesh, config.get("shard_optimizer_state", False))
+    state = jax.device_put(state, shardings)
     mngr = ckpt.manager(workdir, config.max_checkpoints_to_keep)
     if mngr.latest_step() is not None:
         state, data_state, restored_step = ckpt.restore(mngr, state)
         datasets.train.set_state(data_state)
-        tqdm.write(f"Resumed from {ckpt.checkpoint_dir(workdir)} at step {restored_step}")
+        if main_process:
+            tqdm.write(f"Resumed from {ckpt.checkpoint_dir(workdir)} at step {restored_step}")
 
     p_train_step = jax.jit(
-        functools.partial(train_step, apply_fn.raw, tx, config), donate_argnums=(0,)
+        functools.partial(train_step, apply_fn.raw, tx, config),
+        in_shardings=(shardings, parallel.batch_sharding(mesh), parallel.replicated(mesh)),
+        out_shardings=(shardings, parallel.replicated(mesh)),
+        donate_argnums=(0,),
     )
     p_eval_step = jax.jit(functools.partial(eval_step, apply_fn.raw, config))
-    writer = SummaryWriter(str(workdir / "tensorboard"))
-    metrics_file = open(workdir / "metrics.jsonl", "a")
+    writer = SummaryWriter(str(workdir / "tensorboard")) if main_process else None
+    metrics_file = open(workdir / "metrics.jsonl", "a") if main_process else None
 
     def log(kind, step, values):
+        if not main_process:
+            return
         for k, v in values.items():
             writer.add_scalar(f"{kind}/{k}", v, step)
         metrics_file.write(json.dumps({"kind": kind, "step": step, **values}) + "\n")
@@ -205,59 +222,82 @@ def train_and_evaluate(config, workdir):
         ckpt.save(mngr, step, state, config, datasets.train.get_state())
 
     step = int(state.step)
-    skipped = 0
-    bar = tqdm(total=total_steps, initial=step, desc="train", unit="step", dynamic_ncols=True)
+    skipped = consecutive = 0
+    bar = tqdm(total=total_steps, initial=step, desc="train", unit="step", dynamic_ncols=True,
+               disable=not main_process)  # fmt: skip
     window, window_start = [], time.perf_counter()
-    with _Preemption() as preemption:
-        while step < total_steps:
-            batch = next(datasets.train)
-            state, metrics = p_train_step(state, _device_batch(batch), step_key)
-            metrics = jax.device_get(metrics)
-            if not metrics["finite"]:
-                path = _write_bad_batch(workdir, step, batch)
-                files = sorted(set(np.asarray(batch["file"]).tolist()))
-                if not config.get("skip_nonfinite_batches", False):
-                    bar.close()
-                    save(step)
-                    raise NonFiniteError(
-                        f"step {step}: non-finite loss {metrics['loss']} or gradient norm "
-                        f"{metrics['grad_norm']} on a batch from {files}; parameters of the last "
-                        f"good step are checkpointed in {ckpt.checkpoint_dir(workdir)}, the batch "
-                        f"is saved to {path}. Set skip_nonfinite_batches=True to skip such batches."
+    try:
+        with _Preemption() as preemption:
+            while step < total_steps:
+                batch = next(datasets.train)
+                state, metrics = p_train_step(state, parallel.shard_batch(_device_batch(batch), mesh), step_key)
+                metrics = jax.device_get(metrics)
+                if not metrics["finite"]:
+                    path = _write_bad_batch(workdir, step, batch)
+                    files = sorted(set(np.asarray(batch["file"]).tolist()))
+                    if not config.get("skip_nonfinite_batches", False):
+                        save(step)
+                        raise NonFiniteError(
+                            f"step {step}: non-finite loss {metrics['loss']} or gradient norm "
+                            f"{metrics['grad_norm']} on a batch from {files}; parameters of the last "
+                            f"good step are checkpointed in {ckpt.checkpoint_dir(workdir)}, the batch "
+                            f"is saved to {path}. Set skip_nonfinite_batches=True to skip such batches."
+                        )
+                    skipped += 1
+                    consecutive += 1
+                    if consecutive > MAX_CONSECUTIVE_SKIPS:
+                        save(step)
+                        raise NonFiniteError(
+                            f"step {step}: {consecutive} non-finite batches in a row (last from "
+                            f"{files}); the parameters are not recovering, training stopped"
+                        )
+                    logging.warning("step %d: skipped non-finite batch from %s (%d so far)", step, files, skipped)
+                    continue
+                consecutive = 0
+                step += 1
+                bar.update(1)
+                window.append(float(metrics["loss"]))
+                if step % config.log_every_steps == 0 or step == total_steps:
+                    elapsed = time.perf_counter() - window_start
+                    rate = len(window) / max(elapsed, 1e-9)
+                    values = {
+                        "loss": float(np.mean(window)),
+                        "grad_norm": float(metrics["grad_norm"]),
+                        "steps_per_s": rate,
+                        "images_per_s": rate * config.batch_size,
+                        "skipped_batches": skipped,
+                    }
+                    log("train", step, values)
+                    bar.set_postfix(loss=f"{values['loss']:.4f}", img_s=f"{values['images_per_s']:.1f}")
+                    window, window_start = [], time.perf_counter()
+                if datasets.validation is not None and (
+                    step % config.eval_every_steps == 0 or step == total_steps
+                ):
+                    values = evaluate_offline(
+                        p_eval_step, state.params, datasets.validation(), config.eval_batches
                     )
-                skipped += 1
-                logging.warning("step %d: skipped non-finite batch from %s (%d so far)", step, files, skipped)
-                continue
-            step += 1
-            bar.update(1)
-            window.append(float(metrics["loss"]))
-            if step % config.log_every_steps == 0 or step == total_steps:
-                elapsed = time.perf_counter() - window_start
-                rate = len(window) / max(elapsed, 1e-9)
-                values = {
-                    "loss": float(np.mean(window)),
-                    "grad_norm": float(metrics["grad_norm"]),
-                    "steps_per_s": rate,
-                    "images_per_s": rate * config.batch_size,
-                    "skipped_batches": skipped,
-                }
-                log("train", step, values)
-                bar.set_postfix(loss=f"{values['loss']:.4f}", img_s=f"{values['images_per_s']:.1f}")
-                window, window_start = [], time.perf_counter()
-            if datasets.validation is not None and (
-                step % config.eval_every_steps == 0 or step == total_steps
-            ):
-                values = evaluate_offline(
-                    p_eval_step, state.params, datasets.validation(), config.eval_batches
-                )
-                log("validation", step, values)
-            if step % config.checkpoint_every_steps == 0 or step == total_steps:
-                save(step)
-            if preemption.requested:
-                logging.warning("SIGTERM: checkpointing step %d and stopping", step)
-                save(step)
-                break
-    bar.close()
-    writer.close()
-    metrics_file.close()
+                    log("validation", step, values)
+                if step % config.checkpoint_every_steps == 0 or step == total_steps:
+                    save(step)
+                if preemption.requested:
+                    logging.warning("SIGTERM: checkpointing step %d and stopping", step)
+                    save(step)
+                    break
+    finally:
+        bar.close()
+        if main_process:
+            writer.close()
+            metrics_file.close()
     return state
+
+
+def create_process_datasets(config, mesh):
+    """This process's share of the data: its devices' part of each global batch."""
+    if jax.process_count() == 1:
+        return input_pipeline.create_datasets(config)
+    local = config.copy_and_resolve_references()
+    with local.unlocked():
+        local.batch_size = parallel.process_batch_size(config.batch_size, mesh)
+    return input_pipeline.create_datasets(
+        local, shard_index=jax.process_index(), shard_count=jax.process_count()
+    )

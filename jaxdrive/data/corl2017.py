@@ -1,0 +1,163 @@
+"""The CARLA CoRL2017 imitation-learning HDF5 layout (SPEC §3): one reader, one format.
+
+Files are named `data_NNNNN.h5`, each with
+  rgb:     uint8   [N, 88, 200, 3]  frames (H, W, C), N <= 200
+  targets: float32 [N, 28]          the columns of `TARGET_COLUMNS`
+The simulator's collector writes this layout and the TFDS builder reads it.
+"""
+
+import dataclasses
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from jaxdrive import commands as commands_lib
+
+FRAME_SHAPE = (88, 200, 3)
+NUM_TARGETS = 28
+FRAMES_PER_FILE = 200
+FILE_GLOB = "data_*.h5"
+
+TARGET_COLUMNS = (
+    "steer", "gas", "brake", "hand_brake", "reverse",
+    "steer_noise", "gas_noise", "brake_noise",
+    "position_x", "position_y", "speed",
+    "collision_other", "collision_pedestrians", "collision_cars",
+    "opposite_lane", "sidewalk",
+    "acceleration_x", "acceleration_y", "acceleration_z",
+    "platform_time", "game_time",
+    "orientation_x", "orientation_y", "orientation_z",
+    "command", "noise", "camera", "camera_angle",
+)  # fmt: skip
+COLUMN = {name: i for i, name in enumerate(TARGET_COLUMNS)}
+assert len(TARGET_COLUMNS) == NUM_TARGETS
+
+
+class CorruptFileError(ValueError):
+    """A CoRL2017 file that cannot be used; the message names file, field and expectation."""
+
+    def __init__(self, path, field, problem):
+        self.path, self.field, self.problem = str(path), field, problem
+        super().__init__(f"{path}: field '{field}': {problem}")
+
+
+@dataclasses.dataclass(frozen=True)
+class FileInfo:
+    path: str
+    num_frames: int
+
+
+def list_files(folder):
+    """Sorted CoRL2017 files (`data_*.h5`) in `folder`; a clear error when there are none."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"CoRL2017 data folder {folder} does not exist")
+    files = sorted(folder.glob(FILE_GLOB))
+    if not files:
+        raise FileNotFoundError(
+            f"CoRL2017 data folder {folder} holds no '{FILE_GLOB}' files "
+            "(expected the layout of SeqTrain/ or SeqVal/: data_00000.h5, ...)"
+        )
+    return files
+
+
+def _open(path):
+    import h5py
+
+    try:
+        return h5py.File(path, "r")
+    except (OSError, ValueError) as e:
+        raise CorruptFileError(path, "<file>", f"not a readable HDF5 file ({e})") from e
+
+
+def validate_file(path):
+    """Checks one file fully (keys, shapes, dtypes, finite targets, command codes).
+
+    Returns FileInfo; raises CorruptFileError naming what is wrong.
+    """
+    with _open(path) as f:
+        for key in ("rgb", "targets"):
+            if key not in f:
+                raise CorruptFileError(
+                    path, key, f"missing; file has keys {sorted(f.keys())}, expected 'rgb' and 'targets'"
+                )
+        rgb, targets = f["rgb"], f["targets"]
+        n = rgb.shape[0] if rgb.ndim else 0
+        if rgb.ndim != 4 or tuple(rgb.shape[1:]) != FRAME_SHAPE or n == 0:
+            raise CorruptFileError(path, "rgb", f"shape {rgb.shape}, expected (N, 88, 200, 3) with N >= 1")
+        if rgb.dtype != np.uint8:
+            raise CorruptFileError(path, "rgb", f"dtype {rgb.dtype}, expected uint8")
+        if targets.shape != (n, NUM_TARGETS):
+            raise CorruptFileError(path, "targets", f"shape {targets.shape}, expected ({n}, {NUM_TARGETS})")
+        if targets.dtype.kind != "f":
+            raise CorruptFileError(path, "targets", f"dtype {targets.dtype}, expected float32")
+        try:
+            t = targets[()]
+            rgb[()]  # reads every chunk: a truncated file fails here
+        except (OSError, ValueError) as e:
+            raise CorruptFileError(path, "rgb/targets", f"data unreadable, file truncated? ({e})") from e
+    finite = np.isfinite(t)
+    if not finite.all():
+        row, col = np.argwhere(~finite)[0]
+        raise CorruptFileError(
+            path, "targets", f"non-finite value at frame {row}, column {col} ({TARGET_COLUMNS[col]}); "
+            f"{int((~finite).sum())} such values, expected finite floats"
+        )
+    try:
+        commands_lib.check_commands(t[:, COLUMN["command"]], where=f"column 24 (command)")
+    except commands_lib.UnknownCommandError as e:
+        raise CorruptFileError(path, "targets", str(e)) from e
+    return FileInfo(str(path), int(n))
+
+
+def read_file(path, validate=True):
+    """Returns (rgb uint8 [N, 88, 200, 3], targets float32 [N, 28]) after validation.
+
+    validate=False skips the check for callers that have just validated the file.
+    """
+    if validate:
+        validate_file(path)
+    with _open(path) as f:
+        return f["rgb"][()], f["targets"][()].astype(np.float32)
+
+
+def read_targets(path):
+    """Returns targets float32 [N, 28] of a file already validated (no frames read)."""
+    with _open(path) as f:
+        return f["targets"][()].astype(np.float32)
+
+
+def write_file(path, rgb, targets):
+    """Writes one file atomically (temporary name, then rename): never a half file."""
+    rgb = np.asarray(rgb)
+    targets = np.asarray(targets, dtype=np.float32)
+    if rgb.dtype != np.uint8 or rgb.ndim != 4 or rgb.shape[1:] != FRAME_SHAPE:
+        raise ValueError(f"rgb: got {rgb.dtype} {rgb.shape}, expected uint8 (N, 88, 200, 3)")
+    if targets.shape != (rgb.shape[0], NUM_TARGETS):
+        raise ValueError(f"targets: got {targets.shape}, expected ({rgb.shape[0]}, {NUM_TARGETS})")
+    import h5py
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.create_dataset("rgb", data=rgb, chunks=(1, *FRAME_SHAPE))
+            f.create_dataset("targets", data=targets)
+        os.replace(tmp, path)
+    except OSError as e:
+        Path(tmp).unlink(missing_ok=True)
+        raise OSError(
+            e.errno, f"{path}: could not write the file ({e.strerror or e}); nothing was left "
+            "half-written and earlier files are intact"
+        ) from e
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def file_name(index):
+    return f"data_{index:05d}.h5"

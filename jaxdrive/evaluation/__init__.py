@@ -1,0 +1,1 @@
+"""Evaluation: offline metrics, the closed-loop CoRL2017 benchmark, attention explanations."""

@@ -1,0 +1,43 @@
+"""A trained model from a work directory alone: the config travels with the weights."""
+
+import jax
+
+from jaxdrive import checkpoint as ckpt
+from jaxdrive import models, train
+
+
+def load_model(workdir, step=None, fallback=False):
+    """(config, apply_fn, params, step) from the checkpoint at `step` (default: the latest).
+
+    A damaged checkpoint is an error naming it; with `fallback=True` (and no
+    explicit step) the newest checkpoint that restores is used instead.
+    """
+    mngr = ckpt.manager(workdir, read_only=True)
+    if fallback and step is None:
+        errors = []
+        for candidate in sorted(mngr.all_steps(), reverse=True):
+            try:
+                return _load(mngr, workdir, candidate)
+            except ckpt.CheckpointError as e:
+                errors.append(str(e))
+                print(f"Skipping damaged checkpoint: {e}")
+        raise ckpt.CheckpointError(f"no checkpoint in {ckpt.checkpoint_dir(workdir)} restores: {errors}")
+    return _load(mngr, workdir, step)
+
+
+def _load(mngr, workdir, step):
+    config, step = ckpt.restore_config(mngr, step)
+    try:
+        spec = models.spec_from_config(config.model)
+    except (ValueError, AttributeError, KeyError) as e:
+        raise ckpt.CheckpointError(
+            f"{ckpt.checkpoint_dir(workdir)}/{step}: its saved config does not describe a model "
+            f"this version can build ({e})"
+        ) from e
+
+    def abstract_state(key):
+        return train.create_train_state(config, key)[2]
+
+    target = jax.eval_shape(abstract_state, jax.random.PRNGKey(0))
+    state, _, step = ckpt.restore(mngr, target, step)
+    return config, models.make_apply_fn(spec), state.params, step
