@@ -1,7 +1,7 @@
 """Training and validation batches from the corl2017 TFDS dataset, read with grain.
 
 Seam used by `train.py` and the evaluation:
-  create_datasets(config) -> Datasets
+  create_datasets(config, shard_index=0, shard_count=1) -> Datasets
   Datasets.train: an endless iterator of batches with get_state() -> dict (JSON)
       and set_state(dict), so a resumed run continues the exact example order.
   Datasets.validation(): a fresh finite iterator over the validation split in
@@ -35,6 +35,8 @@ from jaxdrive import commands as commands_lib
 split_files = corl2017_tfds.split_files
 
 _STATE_VERSION = 1
+# Threads per process reading whole batches ahead; the buffer counts batches.
+_READ_OPTIONS = grain.ReadOptions(num_threads=4, prefetch_buffer_size=4)
 
 
 def _to_batch(records):
@@ -56,12 +58,18 @@ def _text(value):
 
 @dataclasses.dataclass(frozen=True)
 class _ReadBatch(grain.transforms.Map):
-    """Batch of example indices [B] -> batch dict; picklable for grain workers."""
+    """Global batch of example indices -> this process's rows as a batch dict.
+
+    Picklable for grain workers. Rows [start, stop) of the global batch
+    (all of it in a single-process run).
+    """
 
     source: object
+    start: int = 0
+    stop: int | None = None
 
     def map(self, indices):
-        return _to_batch(self.source.__getitems__([int(i) for i in indices]))
+        return _to_batch([self.source[int(i)] for i in indices[self.start : self.stop]])
 
 
 def kept_examples(index, drop_noisy):
@@ -97,9 +105,7 @@ class TrainIterator(Iterator):
         self._it = None
 
     def _start(self):
-        ds = self._batches[self._consumed :].to_iter_dataset(
-            grain.ReadOptions(num_threads=4, prefetch_buffer_size=4)
-        )
+        ds = self._batches[self._consumed :].to_iter_dataset(_READ_OPTIONS)
         if self._num_workers > 0:
             ds = ds.mp_prefetch(grain.MultiprocessingOptions(num_workers=self._num_workers))
         self._it = iter(ds)
@@ -109,6 +115,8 @@ class TrainIterator(Iterator):
             self._start()
         batch = next(self._it)
         self._consumed += 1
+        if self._num_workers > 0:  # plain arrays, not views of grain's shared memory
+            batch = {k: np.array(v) for k, v in batch.items()}
         return batch
 
     def get_state(self):
@@ -132,6 +140,8 @@ class TrainIterator(Iterator):
 
 @dataclasses.dataclass
 class Datasets:
+    """The pipelines of one process; sizes count the whole split, batch_size is global."""
+
     train: TrainIterator
     validation: Callable[[], Iterator] | None
     train_size: int
@@ -144,13 +154,21 @@ class Datasets:
         return max(1, self.train_size // self.batch_size)
 
 
-def create_datasets(config):
-    """Builds the dataset if missing, then returns the grain pipelines (module docstring)."""
+def create_datasets(config, shard_index=0, shard_count=1):
+    """Builds the dataset if missing, then returns the grain pipelines (module docstring).
+
+    With several processes, `config.batch_size` is the per-process batch: the
+    global batch (batch_size * shard_count) is drawn in the same order in every
+    process and process `shard_index` gets its rows; validation then keeps
+    whole global batches only, so every process sees the same number of
+    equal-sized batches. train_size and validation_size count the whole split.
+    """
     data = config.data
     if not data.corl2017_dir:
         raise ValueError(
             "config.data.corl2017_dir is empty: point it at a folder of CoRL2017 HDF5 files, "
-            "e.g. make train ARGS='--config.data.corl2017_dir=/path/to/CORL2017ImitationLearningData'"
+            "e.g. make train "
+            "ARGS='--config.data.corl2017_dir=/path/to/CORL2017ImitationLearningData'"
         )
     builder = corl2017_tfds.prepare(
         data.corl2017_dir,
@@ -159,20 +177,24 @@ def create_datasets(config):
         skip_bad_files=data.get("skip_bad_files", False),
     )
     bs = config.batch_size
+    global_bs = bs * shard_count
+    rows = (shard_index * bs, (shard_index + 1) * bs)
 
     train_index = corl2017_tfds.load_example_index(builder, "train")
     kept = kept_examples(train_index, data.drop_noisy)
-    if len(kept) < bs:
+    if len(kept) < global_bs:
         raise ValueError(
             f"{data.corl2017_dir}: {len(kept)} training frames, fewer than batch_size={bs}"
+            + (f" x {shard_count} processes" if shard_count > 1 else "")
         )
     source = builder.as_data_source(split="train")
     order = training_order(train_index, kept, config.seed, data.balance_commands)
-    batches = order.batch(bs, drop_remainder=True).map(_ReadBatch(source))
+    batches = order.batch(global_bs, drop_remainder=True).map(_ReadBatch(source, *rows))
     identity = {
         "dataset": builder.info.full_name,
         "seed": int(config.seed),
         "batch_size": int(bs),
+        "shard": [int(shard_index), int(shard_count)],
         "drop_noisy": bool(data.drop_noisy),
         "balance_commands": bool(data.balance_commands),
         "num_examples": int(len(kept)),
@@ -186,12 +208,15 @@ def create_datasets(config):
         val_size = len(val_kept)
     if val_size:
         val_source = builder.as_data_source(split="validation")
-        val_batches = (
-            grain.MapDataset.source(val_kept).batch(bs, drop_remainder=False).map(_ReadBatch(val_source))
+        val_batches = grain.MapDataset.source(val_kept).batch(
+            global_bs, drop_remainder=shard_count > 1
         )
+        val_batches = val_batches.map(_ReadBatch(val_source, *rows))
 
         def validation():
-            return iter(val_batches.to_iter_dataset(grain.ReadOptions(num_threads=4, prefetch_buffer_size=4)))
+            return iter(val_batches.to_iter_dataset(_READ_OPTIONS))
 
-    return Datasets(train, validation, len(kept), val_size, bs, builder)
+    if val_size and len(val_batches) == 0:
+        validation = None
+    return Datasets(train, validation, len(kept), val_size, global_bs, builder)
 

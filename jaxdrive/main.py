@@ -14,6 +14,13 @@ flags.DEFINE_enum("mode", "train", ["train", "eval"], "What to run.")
 flags.DEFINE_string("workdir", None, "Directory for checkpoints and results.", required=True)
 flags.DEFINE_string("checkpoint", None, "Step to evaluate (default: the latest).")
 flags.DEFINE_string("suite", "corl2017", "Closed-loop benchmark suite for --mode=eval.")
+flags.DEFINE_list("tasks", [], "Eval: only these tasks (straight, one_turn, navigation, navigation_dynamic).")
+flags.DEFINE_list("towns", [], "Eval: only these towns (town1, town2).")
+flags.DEFINE_list("weathers", [], "Eval: only these CARLA weather numbers (1, 3, 6, 8, 4, 14).")
+flags.DEFINE_integer("episodes", None, "Eval: at most this many start/goal pairs per task, town and weather.")
+flags.DEFINE_integer("batch_episodes", 64, "Eval: episodes driven together in one batch.")
+flags.DEFINE_integer("gifs", 1, "Eval: episodes to record as GIFs with the attention overlay.")
+flags.DEFINE_bool("fallback", False, "Eval: use the newest checkpoint that restores if the latest is damaged.")
 config_flags.DEFINE_config_file("config", None, "Experiment config file (experiments/*.py).", lock_config=True)
 
 
@@ -35,7 +42,11 @@ def main(argv):
         from jaxdrive.evaluation import evaluate
 
         step = int(FLAGS.checkpoint) if FLAGS.checkpoint else None
-        evaluate.evaluate(FLAGS.workdir, step=step, suite=FLAGS.suite)
+        evaluate.evaluate(
+            FLAGS.workdir, step=step, suite=FLAGS.suite, tasks=FLAGS.tasks, towns=FLAGS.towns,
+            weathers=[int(w) for w in FLAGS.weathers], episodes=FLAGS.episodes,
+            batch_episodes=FLAGS.batch_episodes, gifs=FLAGS.gifs, fallback=FLAGS.fallback,
+        )  # fmt: skip
 
 
 if __name__ == "__main__":

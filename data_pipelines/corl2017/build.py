@@ -1,0 +1,67 @@
+"""Builds the corl2017 dataset from a folder of CoRL2017 HDF5 files (TFDS Python API, no TF).
+
+    python -m data_pipelines.corl2017.build --manual_dir=DIR --data_dir=OUT [--skip_bad_files]
+    make data MANUAL_DIR=DIR DATA_DIR=OUT [ARGS=--skip_bad_files]
+
+The dataset lands in OUT/corl2017/<source config>/1.0.0/ (printed at the end);
+the config name is the folder's name plus a hash of its real path, so two
+sources never share a directory. Read it back with
+
+    import data_pipelines.corl2017  # registers 'corl2017'
+    tfds.data_source("corl2017/<source config>", data_dir=OUT, split="train")
+
+(`tfds build` also works where TensorFlow is installed; it is not needed here.)
+"""
+
+import json
+import sys
+from pathlib import Path
+
+from absl import app, flags
+
+from data_pipelines.corl2017 import corl2017_dataset_builder as builder_lib
+
+_MANUAL_DIR = flags.DEFINE_string(
+    "manual_dir", None, "Folder of data_*.h5 files, or one with SeqTrain/ and SeqVal/ inside."
+)
+_DATA_DIR = flags.DEFINE_string("data_dir", "data/tfds", "Where built datasets go.")
+_VALIDATION_FRACTION = flags.DEFINE_float(
+    "validation_fraction", 0.1, "Share of files held out for validation when there is no SeqVal/."
+)
+_SKIP_BAD_FILES = flags.DEFINE_bool(
+    "skip_bad_files", False, "Leave out files that fail validation (listed in skipped_files.json)."
+)
+_OVERWRITE = flags.DEFINE_bool("overwrite", False, "Rebuild even if the dataset exists.")
+
+
+def main(argv):
+    del argv
+    if not _MANUAL_DIR.value:
+        sys.exit("--manual_dir is required (make data MANUAL_DIR=DIR DATA_DIR=OUT)")
+    try:
+        builder = builder_lib.prepare(
+            _MANUAL_DIR.value,
+            _DATA_DIR.value,
+            validation_fraction=_VALIDATION_FRACTION.value,
+            skip_bad_files=_SKIP_BAD_FILES.value,
+            overwrite=_OVERWRITE.value,
+        )
+    except (builder_lib.BadFilesError, FileNotFoundError, ValueError) as e:
+        sys.exit(f"error: {e}")
+    out = Path(builder.data_dir)
+    for name, split in builder.info.splits.items():
+        print(f"{name}: {split.num_examples} examples in {split.num_shards} shard(s)")
+    report = out / builder_lib.SKIPPED_REPORT
+    if report.exists():
+        r = json.loads(report.read_text())
+        print(f"skipped {r['skipped_files']} bad file(s), {r['skipped_frames']} frames; "
+              f"see {report}")
+        for f in r["files"]:
+            print(f"  {f['file']}: field '{f['field']}': {f['problem']}")
+    print(f"dataset: {out}")
+    print(f"read with: tfds.data_source('corl2017/{builder.builder_config.name}', "
+          f"data_dir='{_DATA_DIR.value}', split='train') after `import data_pipelines.corl2017`")
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,148 @@
+"""`make eval`: a checkpoint -> closed-loop results, offline metrics and explanations.
+
+  python -m jaxdrive.main --mode=eval --workdir=DIR [--checkpoint=STEP] [--suite=corl2017]
+      [--tasks=straight,one_turn] [--towns=town1] [--weathers=1,3] [--episodes=5]
+
+Writes DIR/eval/<suite>/results.{json,csv,md}, offline.json and explanations/.
+Episodes already in results.json are kept and not driven again, so a suite
+can be run in parts (filters) and resumed; the parts merge.
+"""
+
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdrive import commands as commands_lib
+from jaxdrive.evaluation import closed_loop, explain, metrics, restore, suites
+from jaxdrive.models import preprocess
+
+
+def evaluate(workdir, step=None, suite="corl2017", tasks=None, towns=None, weathers=None,
+             episodes=None, batch_episodes=64, gifs=1, offline=True, fallback=False, out_dir=None):  # fmt: skip
+    """Evaluates the checkpoint of `workdir`; returns the results summary."""
+    config, apply_fn, params, step = restore.load_model(workdir, step, fallback=fallback)
+    out_dir = Path(out_dir or Path(workdir) / "eval" / suite)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    spec = apply_fn.spec
+    print(f"Evaluating {workdir} step {step} ({spec.variant}) on suite '{suite}' -> {out_dir}")
+
+    if offline:
+        offline_metrics(config, apply_fn, params, out_dir)
+
+    groups = suites.get_suite(suite, tasks, towns, weathers, episodes)
+    results_path = out_dir / "results.json"
+    previous = json.loads(results_path.read_text())["episodes"] if results_path.exists() else []
+    if previous and json.loads(results_path.read_text()).get("step") != step:
+        previous = []  # results of another checkpoint are not merged
+    done = {(e["task"], e["town"], e["weather"], e["index"]) for e in previous}
+    todo = [i for i in suites.episode_ids(groups) if i not in done]
+    policy = closed_loop.model_policy(apply_fn.raw, spec.image_hw)
+    new, timing = drive_episodes(policy, params, todo, batch_episodes)
+    episodes_all = metrics.merge_episodes(previous, new)
+    timing["inference_images_per_s"] = bare_inference_rate(apply_fn, params, min(batch_episodes, max(len(todo), 1)))
+    if timing["frames"]:
+        timing["closed_loop_vs_inference"] = timing["frames_per_s"] / timing["inference_images_per_s"]
+    extra = {"step": step, "workdir": str(workdir), "experiment": config.get("name", spec.variant),
+             "timing": timing, "device": str(jax.devices()[0].device_kind)}  # fmt: skip
+    summary = metrics.write_results(episodes_all, out_dir, spec.variant, suite, extra)
+    print((out_dir / "results.md").read_text())
+    print(f"Drove {len(new)} episodes ({timing['frames']} frames) in {timing['wall_s']:.1f} s: "
+          f"{timing['frames_per_s']:.1f} frames/s; bare inference {timing['inference_images_per_s']:.1f} images/s")  # fmt: skip
+
+    if spec.variant != "no_attention":
+        write_explanation_pictures(policy, params, spec, groups, out_dir / "explanations", gifs)
+    return summary
+
+
+def drive_episodes(policy, params, ids, batch_episodes):
+    """Drives episodes in batches of `batch_episodes` (all tasks, towns, weathers mixed)."""
+    results, frames, start = [], 0, time.perf_counter()
+    # Longest first, so each batch's episodes end at about the same time.
+    groups = _groups_of(ids)
+    scenarios, ids = closed_loop.build_scenarios(groups) if groups else (None, [])
+    if ids:
+        order = np.argsort(-np.asarray(scenarios.timeout_steps), kind="stable")
+        scenarios = jax.tree.map(lambda x: x[order], scenarios)
+        ids = [ids[i] for i in order]
+    for lo in range(0, len(ids), batch_episodes):
+        part = ids[lo : lo + batch_episodes]
+        batch = jax.tree.map(lambda x: x[lo : lo + batch_episodes], scenarios)
+        states, _, stats = closed_loop.drive(policy, params, batch, closed_loop.episode_keys(part))
+        results += closed_loop.episode_results(states, part)
+        frames += stats["frames"]
+        print(f"  episodes {lo + len(part)}/{len(ids)}: {stats['frames'] / stats['wall_s']:.1f} frames/s", flush=True)
+    wall = time.perf_counter() - start
+    return results, {"episodes": len(ids), "frames": frames, "wall_s": wall,
+                     "frames_per_s": frames / wall if frames else 0.0}  # fmt: skip
+
+
+def _groups_of(ids):
+    by_key = {}
+    for task, town, weather, index in ids:
+        by_key.setdefault((task, town, weather), []).append(index)
+    return [suites.Group(t, town, w, tuple(ix)) for (t, town, w), ix in by_key.items()]
+
+
+def bare_inference_rate(apply_fn, params, batch, repeats=3):
+    """Images/s of the model alone (upsampling included) at the closed loop's batch size."""
+    spec = apply_fn.spec
+    fn = jax.jit(lambda p, f, c: apply_fn.raw(p, preprocess.frames_to_images(f, spec.image_hw), c)["steer"])
+    frames = jnp.zeros((batch, 88, 200, 3), jnp.uint8)
+    commands = jnp.full((batch,), 2, jnp.int32)
+    fn(params, frames, commands).block_until_ready()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn(params, frames, commands).block_until_ready()
+    return batch * repeats / (time.perf_counter() - start)
+
+
+def offline_metrics(config, apply_fn, params, out_dir):
+    """Loss and mean absolute steering error per command on the validation split -> offline.json."""
+    from jaxdrive import input_pipeline, train
+
+    try:
+        datasets = input_pipeline.create_datasets(config)
+    except (ValueError, FileNotFoundError, OSError) as e:
+        print(f"Offline metrics skipped: the training data is not available here ({e})")
+        return None
+    if datasets.validation is None:
+        print("Offline metrics skipped: the dataset has no validation split")
+        return None
+    import functools
+
+    eval_fn = jax.jit(functools.partial(train.eval_step, apply_fn.raw, config))
+    result = train.evaluate_offline(eval_fn, params, datasets.validation())
+    (Path(out_dir) / "offline.json").write_text(json.dumps(result, indent=1))
+    print("Offline validation:", {k: round(v, 4) if isinstance(v, float) else v for k, v in result.items()})
+    return result
+
+
+def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1):
+    """Figure-5 grid of frames from the suite's episodes; GIF + attention NPZ for `gifs` episodes."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    picked = _groups_of(suites.episode_ids(groups)[: max(gifs, 1)])
+    scenarios, ids = closed_loop.build_scenarios(picked)
+    _, records, _ = closed_loop.drive(policy, params, scenarios, closed_loop.episode_keys(ids), record=True)
+    # Figure 5: four moments of the first episode, each under all four commands.
+    t_idx = np.linspace(0, len(records["frame"]) - 1, 4).astype(int)
+    frames = records["frame"][t_idx, 0]
+    from jaxdrive import models
+
+    apply_fn = models.make_apply_fn(spec)
+    explain.write_explanations(apply_fn, params, frames, out_dir, name="figure5")
+    for b, (task, town, weather, index) in enumerate(ids[:gifs]):
+        steps = int((~records["done"][:, b]).sum())
+        name = f"{task}_{town}_w{weather}_{index}"
+        explain.episode_gif(
+            out_dir / f"{name}.gif", records["frame"][:steps:2, b], records["attention"][:steps:2, b],
+            records["command"][:steps:2, b], records["steer"][:steps:2, b], spec.boxes_image, spec.image_hw,
+        )  # fmt: skip
+        np.savez_compressed(out_dir / f"{name}_attention.npz", attention=records["attention"][:, b],
+                            command=records["command"][:, b], steer=records["steer"][:, b],
+                            head_names=np.asarray(commands_lib.HEAD_NAMES))  # fmt: skip
+    print(f"Explanations in {out_dir}")
