@@ -42,6 +42,15 @@ def get_config(arg=None):
     c.data.validation_fraction = 0.1  # share of files held out when only one folder is given
     c.data.synthetic_files = 4
     c.data.synthetic_frames_per_file = 32
+    # source='sim': what the simulator's expert collects (jaxdrive.sim.collect).
+    c.data.sim = ml_collections.ConfigDict()
+    c.data.sim.town = "town1"
+    c.data.sim.weathers = (1, 3, 6, 8)
+    c.data.sim.episodes = 200
+    c.data.sim.files_per_episode = 2
+    c.data.sim.frames_per_file = 200
+    c.data.sim.batch_episodes = 8
+    c.data.sim.seed = 0
 
     c.batch_size = 64
     c.learning_rate = 1e-4

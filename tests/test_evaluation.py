@@ -1,0 +1,115 @@
+"""The closed-loop benchmark: suites, the success rule, the expert as a policy, make eval."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdrive.evaluation import closed_loop, metrics, suites
+from jaxdrive.sim import dynamics, env
+from jaxdrive.sim import scenarios as sim_scenarios
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _drive(policy, groups):
+    scenarios, ids = closed_loop.build_scenarios(groups)
+    states, _, _ = closed_loop.drive(policy, None, scenarios, closed_loop.episode_keys(ids))
+    return closed_loop.episode_results(states, ids)
+
+
+def _constant_policy(steer):
+    def policy(params, states):
+        del params
+        n = states.step.shape[0]
+        return jnp.full((n,), steer), jnp.full((n,), dynamics.CRUISE_SPEED), None, None
+
+    return policy
+
+
+def test_suite_sizes():
+    assert sum(g.episodes for g in suites.get_suite("corl2017")) == 1200
+    assert sum(g.episodes for g in suites.get_suite("ablation")) == 300
+    assert {g.town for g in suites.get_suite("ablation")} == {"town1"}
+    assert sum(g.episodes for g in suites.get_suite("corl2017", tasks=["straight"], towns=["town1"],
+                                                    weathers=[1, 3, 6, 8])) == 100  # fmt: skip
+
+
+def test_unknown_suite_and_filters_are_clear_errors():
+    with pytest.raises(ValueError, match="unknown suite 'carla'"):
+        suites.get_suite("carla")
+    with pytest.raises(ValueError, match=r"unknown weather\(s\) \[2\]"):
+        suites.get_suite("corl2017", weathers=[2])
+
+
+def test_expert_succeeds_on_smoke():
+    results = _drive(closed_loop.expert_policy(), suites.get_suite("smoke"))
+    assert all(r["success"] for r in results)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", suites.TASKS)
+def test_expert_succeeds_on_a_sample_of_each_task(task):
+    groups = suites.get_suite("corl2017", tasks=[task], weathers=[1], episodes=6)
+    results = _drive(closed_loop.expert_policy(), groups)
+    assert np.mean([r["success"] for r in results]) >= 0.98
+
+
+def test_straight_ahead_fails_one_turn_and_hard_left_fails_straight():
+    one_turn = suites.get_suite("corl2017", tasks=["one_turn"], towns=["town1"], weathers=[1], episodes=4)
+    straight = suites.get_suite("corl2017", tasks=["straight"], towns=["town1"], weathers=[1], episodes=4)
+    assert not any(r["success"] for r in _drive(_constant_policy(0.0), one_turn))
+    assert not any(r["success"] for r in _drive(_constant_policy(-1.0), straight))
+
+
+def test_timeout_and_success_radius():
+    scenario = jax.tree.map(lambda x: x[0], sim_scenarios.benchmark("straight", "town1", 1, num=1))
+    length = float(scenario.route_length)
+    assert int(scenario.timeout_steps) == int(np.ceil((length / (10 / 3.6) + 10.0) / 0.1))
+    start = scenario.route_xy[0]
+    heading = scenario.route_heading[0]
+    side = jnp.stack([-jnp.sin(heading), jnp.cos(heading)])
+
+    def stand_still(goal_offset):
+        sc = scenario.replace(goal=start + goal_offset * side)
+        state = env.reset(jax.random.PRNGKey(0), sc)
+        state, _ = env.rollout(lambda s: (0.0, 0.0), state, int(sc.timeout_steps) + 5)
+        return state
+
+    near, far = stand_still(1.9), stand_still(2.1)
+    assert bool(near.reached_goal) and not bool(far.reached_goal)
+    assert int(far.step) == int(scenario.timeout_steps) and bool(far.done)
+
+
+def test_conditions_and_merge():
+    assert metrics.condition("town1", 3) == "training"
+    assert metrics.condition("town1", 14) == "new_weather"
+    assert metrics.condition("town2", 8) == "new_town"
+    assert metrics.condition("town2", 4) == "new_town_weather"
+    e = {"task": "straight", "town": "town1", "weather": 1, "index": 0, "success": False}
+    merged = metrics.merge_episodes([e], [{**e, "success": True}])
+    assert merged == [{**e, "success": True}]
+
+
+@pytest.mark.slow
+def test_make_eval_on_the_smoke_checkpoint_writes_all_results(tmp_path):
+    workdir = tmp_path / "smoke"
+    run = subprocess.run(["make", "train", "EXPERIMENT=smoke", f"WORKDIR={workdir}"],
+                         capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
+    run = subprocess.run(["make", "eval", f"WORKDIR={workdir}", "SUITE=smoke"],
+                         capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = workdir / "eval" / "smoke"
+    for name in ("results.json", "results.csv", "results.md", "offline.json",
+                 "explanations/figure5.png", "explanations/figure5.npz"):  # fmt: skip
+        assert (out / name).exists(), name
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["episodes"]) == 4 and results["step"] == 12
+    assert "Training conditions" in (out / "results.md").read_text()
+    assert list(out.glob("explanations/*.gif"))
