@@ -11,6 +11,9 @@ ARGS       ?=
 CHECKPOINT ?=
 SUITE      ?= corl2017
 SWEEP      ?= paper_tables
+SWEEP_ROOT ?= workdirs/sweeps
+IMAGE      ?=
+H5         ?=
 OUT        ?= data/sim_pictures
 EPISODES   ?= 10
 MANUAL_DIR ?=
@@ -55,6 +58,17 @@ collect: $(STAMP)
 
 sim-pictures: $(STAMP)
 	$(PY) -m jaxdrive.sim.pictures --out=$(OUT) $(ARGS)
+
+# Train and evaluate every run of experiments/sweeps/$(SWEEP).py, then write its report.
+sweep: $(STAMP)
+	$(PY) -m jaxdrive.sweep --sweep=$(SWEEP) --root=$(SWEEP_ROOT) --suite=$(SUITE) $(ARGS)
+
+report: $(STAMP)
+	$(PY) -m jaxdrive.report --sweep=$(SWEEP) --root=$(SWEEP_ROOT) --suite=$(SUITE)
+
+# Attention explanation of an image file or of frames of a CoRL2017 file.
+explain: $(STAMP)
+	$(PY) -m jaxdrive.evaluation.explain --workdir=$(WORKDIR) $(if $(IMAGE),--image=$(IMAGE)) $(if $(H5),--h5=$(H5)) $(ARGS)
 
 clean:
 	rm -rf workdirs benchmarks/results/*.json

@@ -1,0 +1,156 @@
+"""Sweeps: train and evaluate every run of `experiments/sweeps/<name>.py`, skipping finished work.
+
+  python -m jaxdrive.sweep --sweep=ablation [--root=workdirs/sweeps] [--set=num_train_steps=300]
+      [--suite=corl2017 --tasks=... --episodes=...] [--shard=0/2]
+
+Each run trains in ROOT/<sweep>/<run>/ (an interrupted run resumes from its
+last checkpoint; a finished one is skipped) and is then evaluated (skipped when
+its results for the final checkpoint exist). Runs go sequentially; with
+several devices or hosts, start one process each with --shard=i/N (and
+CUDA_VISIBLE_DEVICES=i for one run per GPU), each taking runs i, i+N, ...
+"""
+
+import ast
+import dataclasses
+import importlib
+import json
+from pathlib import Path
+
+RUN_FILE = "run.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    name: str
+    experiment: str
+    overrides: dict
+
+
+def load_sweep(name):
+    try:
+        module = importlib.import_module(f"experiments.sweeps.{name}")
+    except ModuleNotFoundError as e:
+        available = sorted(p.stem for p in Path(__file__).parents[1].glob("experiments/sweeps/*.py")
+                           if p.stem != "__init__")  # fmt: skip
+        raise ValueError(f"unknown sweep {name!r}; available sweeps: {available}") from e
+    runs = []
+
+    def add(run_name, experiment, **overrides):
+        if any(r.name == run_name for r in runs):
+            raise ValueError(f"sweep {name}: run name {run_name!r} used twice")
+        runs.append(Run(run_name, experiment, overrides))
+
+    module.sweep(add)
+    return runs
+
+
+def load_experiment(experiment):
+    try:
+        module = importlib.import_module(f"experiments.{experiment}")
+    except ModuleNotFoundError as e:
+        raise ValueError(f"unknown experiment {experiment!r} (no experiments/{experiment}.py)") from e
+    return module.get_config()
+
+
+def apply_overrides(config, overrides):
+    """Sets dotted fields; unknown keys and wrong types are errors naming the valid fields."""
+    for key, value in overrides.items():
+        *parents, leaf = key.split(".")
+        node = config
+        for part in parents:
+            if part not in node:
+                raise KeyError(f"config has no field {key!r}; fields at that level: {sorted(node.keys())}")
+            node = node[part]
+        if leaf not in node:
+            raise KeyError(f"config has no field {key!r}; fields at that level: {sorted(node.keys())}")
+        if isinstance(node[leaf], tuple) and isinstance(value, list):
+            value = tuple(value)
+        try:
+            node[leaf] = value
+        except TypeError as e:
+            raise TypeError(f"config field {key!r}: {e}") from e
+    return config
+
+
+def parse_assignments(items):
+    """['a.b=3', 'c=foo'] -> {'a.b': 3, 'c': 'foo'} (Python literals, else strings)."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected field=value")
+        key, raw = item.split("=", 1)
+        try:
+            out[key] = ast.literal_eval(raw)
+        except (ValueError, SyntaxError):
+            out[key] = raw
+        if isinstance(out[key], list):
+            out[key] = tuple(out[key])
+    return out
+
+
+def run_sweep(sweep, root="workdirs/sweeps", overrides=None, eval_kwargs=None, shard=(0, 1)):
+    """Trains and evaluates the sweep's runs of this shard; returns their work directories."""
+    from jaxdrive import train
+    from jaxdrive.evaluation import evaluate
+
+    runs = load_sweep(sweep)
+    index, count = shard
+    eval_kwargs = dict(eval_kwargs or {})
+    suite = eval_kwargs.setdefault("suite", "corl2017")
+    workdirs = []
+    for run in runs[index::count]:
+        workdir = Path(root) / sweep / run.name
+        workdir.mkdir(parents=True, exist_ok=True)
+        config = apply_overrides(load_experiment(run.experiment), {**run.overrides, **(overrides or {})})
+        record_path = workdir / RUN_FILE
+        record = json.loads(record_path.read_text()) if record_path.exists() else {}
+        record.update(name=run.name, experiment=run.experiment, sweep=sweep,
+                      overrides={**run.overrides, **(overrides or {})})  # fmt: skip
+        if record.get("trained_step") is None:
+            print(f"[{sweep}/{run.name}] training ({run.experiment})", flush=True)
+            state = train.train_and_evaluate(config, workdir)
+            record["trained_step"] = int(state.step)
+            record_path.write_text(json.dumps(record, indent=1, default=str))
+        else:
+            print(f"[{sweep}/{run.name}] trained to step {record['trained_step']}: skipped")
+        results = workdir / "eval" / suite / "results.json"
+        evaluated = results.exists() and json.loads(results.read_text()).get("step") == record["trained_step"]
+        if record.get("evaluated") != [suite, record["trained_step"]] or not evaluated:
+            print(f"[{sweep}/{run.name}] evaluating on {suite}", flush=True)
+            evaluate.evaluate(workdir, **eval_kwargs)
+            record["evaluated"] = [suite, record["trained_step"]]
+            record_path.write_text(json.dumps(record, indent=1, default=str))
+        else:
+            print(f"[{sweep}/{run.name}] evaluated: skipped")
+        workdirs.append(workdir)
+    return workdirs
+
+
+def main(argv):
+    del argv
+    from absl import flags
+
+    f = flags.FLAGS
+    index, count = (int(v) for v in f.shard.split("/"))
+    eval_kwargs = {"suite": f.suite, "tasks": f.tasks, "towns": f.towns,
+                   "weathers": [int(w) for w in f.weathers], "episodes": f.episodes}  # fmt: skip
+    run_sweep(f.sweep, f.root, parse_assignments(f.set), eval_kwargs, (index, count))
+    from jaxdrive import report
+
+    if index == 0:
+        print(f"Report: {report.write_report(f.sweep, f.root, f.suite)}")
+
+
+if __name__ == "__main__":
+    from absl import app, flags
+
+    flags.DEFINE_string("sweep", None, "Sweep module in experiments/sweeps/.", required=True)
+    flags.DEFINE_string("root", "workdirs/sweeps", "Where the runs' work directories go.")
+    flags.DEFINE_multi_string("set", [], "field=value override for every run, e.g. num_train_steps=300.")
+    flags.DEFINE_string("suite", "corl2017", "Closed-loop suite to evaluate each run on.")
+    flags.DEFINE_list("tasks", [], "Only these tasks.")
+    flags.DEFINE_list("towns", [], "Only these towns.")
+    flags.DEFINE_list("weathers", [], "Only these weathers.")
+    flags.DEFINE_integer("episodes", None, "At most this many episodes per task, town and weather.")
+    flags.DEFINE_string("shard", "0/1", "i/N: run only runs i, i+N, ... (one process per device or host).")
+    app.run(main)
