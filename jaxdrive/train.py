@@ -177,8 +177,6 @@ def train_and_evaluate(config, workdir):
     workdir/checkpoints, metrics to workdir/metrics.jsonl and TensorBoard
     events to workdir/tensorboard.
     """
-    from tensorboardX import SummaryWriter
-
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     main_process = parallel.is_main_process()
@@ -207,16 +205,7 @@ def train_and_evaluate(config, workdir):
         donate_argnums=(0,),
     )
     p_eval_step = jax.jit(functools.partial(eval_step, apply_fn.raw, config))
-    writer = SummaryWriter(str(workdir / "tensorboard")) if main_process else None
-    metrics_file = open(workdir / "metrics.jsonl", "a") if main_process else None
-
-    def log(kind, step, values):
-        if not main_process:
-            return
-        for k, v in values.items():
-            writer.add_scalar(f"{kind}/{k}", v, step)
-        metrics_file.write(json.dumps({"kind": kind, "step": step, **values}) + "\n")
-        metrics_file.flush()
+    log = MetricsLog(workdir, enabled=main_process)
 
     def save(step):
         ckpt.save(mngr, step, state, config, datasets.train.get_state())
@@ -230,65 +219,89 @@ def train_and_evaluate(config, workdir):
         with _Preemption() as preemption:
             while step < total_steps:
                 batch = next(datasets.train)
-                state, metrics = p_train_step(state, parallel.shard_batch(_device_batch(batch), mesh), step_key)
+                device_batch = parallel.shard_batch(_device_batch(batch), mesh)
+                state, metrics = p_train_step(state, device_batch, step_key)
                 metrics = jax.device_get(metrics)
                 if not metrics["finite"]:
-                    path = _write_bad_batch(workdir, step, batch)
-                    files = sorted(set(np.asarray(batch["file"]).tolist()))
-                    if not config.get("skip_nonfinite_batches", False):
-                        save(step)
-                        raise NonFiniteError(
-                            f"step {step}: non-finite loss {metrics['loss']} or gradient norm "
-                            f"{metrics['grad_norm']} on a batch from {files}; parameters of the last "
-                            f"good step are checkpointed in {ckpt.checkpoint_dir(workdir)}, the batch "
-                            f"is saved to {path}. Set skip_nonfinite_batches=True to skip such batches."
-                        )
+                    # The step left the state as it was: checkpoint it before stopping.
                     skipped += 1
                     consecutive += 1
-                    if consecutive > MAX_CONSECUTIVE_SKIPS:
-                        save(step)
-                        raise NonFiniteError(
-                            f"step {step}: {consecutive} non-finite batches in a row (last from "
-                            f"{files}); the parameters are not recovering, training stopped"
-                        )
-                    logging.warning("step %d: skipped non-finite batch from %s (%d so far)", step, files, skipped)
+                    _on_nonfinite(config, workdir, step, batch, metrics, consecutive,
+                                  lambda: save(step))  # fmt: skip
                     continue
                 consecutive = 0
                 step += 1
                 bar.update(1)
                 window.append(float(metrics["loss"]))
                 if step % config.log_every_steps == 0 or step == total_steps:
-                    elapsed = time.perf_counter() - window_start
-                    rate = len(window) / max(elapsed, 1e-9)
-                    values = {
-                        "loss": float(np.mean(window)),
-                        "grad_norm": float(metrics["grad_norm"]),
-                        "steps_per_s": rate,
-                        "images_per_s": rate * config.batch_size,
-                        "skipped_batches": skipped,
-                    }
-                    log("train", step, values)
+                    rate = len(window) / max(time.perf_counter() - window_start, 1e-9)
+                    values = {"loss": float(np.mean(window)), "grad_norm": float(metrics["grad_norm"]),
+                              "steps_per_s": rate, "images_per_s": rate * config.batch_size,
+                              "skipped_batches": skipped}  # fmt: skip
+                    log.write("train", step, values)
                     bar.set_postfix(loss=f"{values['loss']:.4f}", img_s=f"{values['images_per_s']:.1f}")
                     window, window_start = [], time.perf_counter()
-                if datasets.validation is not None and (
-                    step % config.eval_every_steps == 0 or step == total_steps
-                ):
+                last = step == total_steps
+                if datasets.validation is not None and (step % config.eval_every_steps == 0 or last):
                     values = evaluate_offline(
                         p_eval_step, state.params, datasets.validation(), config.eval_batches
                     )
-                    log("validation", step, values)
-                if step % config.checkpoint_every_steps == 0 or step == total_steps:
+                    log.write("validation", step, values)
+                if step % config.checkpoint_every_steps == 0 or last or preemption.requested:
                     save(step)
                 if preemption.requested:
-                    logging.warning("SIGTERM: checkpointing step %d and stopping", step)
-                    save(step)
+                    logging.warning("SIGTERM: checkpointed step %d, stopping", step)
                     break
     finally:
         bar.close()
-        if main_process:
-            writer.close()
-            metrics_file.close()
+        log.close()
     return state
+
+
+def _on_nonfinite(config, workdir, step, batch, metrics, consecutive, save):
+    """Stops (raising NonFiniteError) or lets the loop skip a batch with a NaN/Inf loss."""
+    path = _write_bad_batch(workdir, step, batch)
+    files = sorted(set(np.asarray(batch["file"]).tolist()))
+    if not config.get("skip_nonfinite_batches", False):
+        save()
+        raise NonFiniteError(
+            f"step {step}: non-finite loss {metrics['loss']} or gradient norm "
+            f"{metrics['grad_norm']} on a batch from {files}; parameters of the last "
+            f"good step are checkpointed in {ckpt.checkpoint_dir(workdir)}, the batch "
+            f"is saved to {path}. Set skip_nonfinite_batches=True to skip such batches."
+        )
+    if consecutive > MAX_CONSECUTIVE_SKIPS:
+        save()
+        raise NonFiniteError(
+            f"step {step}: {consecutive} non-finite batches in a row (last from {files}); "
+            "the parameters are not recovering, training stopped"
+        )
+    logging.warning("step %d: skipped a non-finite batch from %s (saved to %s)", step, files, path)
+
+
+class MetricsLog:
+    """Metrics to workdir/metrics.jsonl (one JSON object a line) and TensorBoard events."""
+
+    def __init__(self, workdir, enabled=True):
+        self.enabled = enabled
+        if enabled:
+            from tensorboardX import SummaryWriter
+
+            self.writer = SummaryWriter(str(Path(workdir) / "tensorboard"))
+            self.file = open(Path(workdir) / "metrics.jsonl", "a")
+
+    def write(self, kind, step, values):
+        if not self.enabled:
+            return
+        for k, v in values.items():
+            self.writer.add_scalar(f"{kind}/{k}", v, step)
+        self.file.write(json.dumps({"kind": kind, "step": step, **values}) + "\n")
+        self.file.flush()
+
+    def close(self):
+        if self.enabled:
+            self.writer.close()
+            self.file.close()
 
 
 def create_process_datasets(config, mesh):
