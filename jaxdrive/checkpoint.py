@@ -91,7 +91,13 @@ def _tuples(tree):
 def restore(mngr, abstract_state, step=None):
     """(state, data_state, step) restored into the structure of `abstract_state`."""
     step = _resolve_step(mngr, step)
-    target = jax.tree.map(ocp.utils.to_shape_dtype_struct, abstract_state)
+    # Leaves without a sharding (e.g. from jax.eval_shape) go to this process's first
+    # device, whatever devices wrote the checkpoint.
+    local = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    target = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None) or local),
+        abstract_state,
+    )
     try:
         restored = mngr.restore(
             step,

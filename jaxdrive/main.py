@@ -31,6 +31,9 @@ def main(argv):
     # --verbosity=0 brings them back.
     if not FLAGS["verbosity"].present:
         logging.set_verbosity(logging.WARNING)
+    from jaxdrive import parallel
+
+    parallel.initialize_distributed()  # a no-op unless the environment describes a cluster
     print(f"JAX devices: {jax.devices()}", flush=True)
     if FLAGS.mode == "train":
         if FLAGS.config is None:

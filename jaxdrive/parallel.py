@@ -27,9 +27,9 @@ def initialize_distributed():
     slurm = int(os.environ.get("SLURM_NTASKS", "1")) > 1
     if not address and not slurm:
         return False
-    if jax.default_backend() == "cpu" or os.environ.get("JAX_PLATFORMS", "") == "cpu":
-        # CPU collectives across processes need gloo.
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    # CPU collectives across processes need gloo (harmless where the devices are GPUs).
+    # Asking for the backend here would initialise it too early.
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
     if address:
         jax.distributed.initialize(
             coordinator_address=address,

@@ -182,15 +182,22 @@ def train_and_evaluate(config, workdir):
     main_process = parallel.is_main_process()
     mesh = parallel.data_mesh()
     parallel.per_device_batch(config.batch_size, mesh)  # a clear error when it does not divide
-    config = sources.prepare(config, workdir)
-    datasets = create_process_datasets(config, mesh)
+    config, datasets = create_process_datasets(config, mesh, workdir)
     total_steps = num_train_steps(config, datasets.steps_per_epoch)
 
     key = jax.random.PRNGKey(config.seed)
     init_key, step_key = jax.random.split(key)
-    apply_fn, tx, state = create_train_state(config, init_key)
-    shardings = parallel.state_shardings(state, mesh, config.get("shard_optimizer_state", False))
-    state = jax.device_put(state, shardings)
+    apply_fn = models.make_apply_fn(models.spec_from_config(config.model))
+    tx = create_optimizer(config)
+
+    def init_state(k):
+        return create_train_state(config, k)[2]
+
+    shardings = parallel.state_shardings(
+        jax.eval_shape(init_state, init_key), mesh, config.get("shard_optimizer_state", False)
+    )
+    # Initialised under jit straight into its shardings: the same on every process.
+    state = jax.jit(init_state, out_shardings=shardings)(init_key)
     mngr = ckpt.manager(workdir, config.max_checkpoints_to_keep)
     if mngr.latest_step() is not None:
         state, data_state, restored_step = ckpt.restore(mngr, state)
@@ -304,13 +311,30 @@ class MetricsLog:
             self.file.close()
 
 
-def create_process_datasets(config, mesh):
-    """This process's share of the data: its devices' part of each global batch."""
+def create_process_datasets(config, mesh, workdir):
+    """(config with its data folder resolved, this process's Datasets).
+
+    Process 0 collects or builds the data first while the others wait, so no
+    two processes write the same files. Each process loads its devices' part
+    of every global batch.
+    """
     if jax.process_count() == 1:
-        return input_pipeline.create_datasets(config)
+        config = sources.prepare(config, workdir)
+        return config, input_pipeline.create_datasets(config)
+    from jax.experimental import multihost_utils
+
     local = config.copy_and_resolve_references()
     with local.unlocked():
         local.batch_size = parallel.process_batch_size(config.batch_size, mesh)
-    return input_pipeline.create_datasets(
-        local, shard_index=jax.process_index(), shard_count=jax.process_count()
-    )
+    shard = {"shard_index": jax.process_index(), "shard_count": jax.process_count()}
+    if parallel.is_main_process():
+        local = sources.prepare(local, workdir)
+        datasets = input_pipeline.create_datasets(local, **shard)
+    multihost_utils.sync_global_devices("jaxdrive: data ready")
+    if not parallel.is_main_process():
+        local = sources.prepare(local, workdir)
+        datasets = input_pipeline.create_datasets(local, **shard)
+    config = config.copy_and_resolve_references()
+    with config.unlocked():
+        config.data.corl2017_dir = local.data.corl2017_dir
+    return config, datasets

@@ -30,7 +30,8 @@ def main(out_dir, data_dir, steps, batch):
     config.checkpoint_every_steps = steps
     workdir = Path(out_dir) / "run"
     state = train.train_and_evaluate(config, workdir)
-    params = {f"p{i}": np.asarray(jax.experimental.multihost_utils.process_allgather(leaf))
+    # Parameters are replicated: this process's copy is the whole array.
+    params = {f"p{i}": np.asarray(leaf.addressable_data(0))
               for i, leaf in enumerate(jax.tree.leaves(state.params))}  # fmt: skip
     rank = jax.process_index()
     np.savez(Path(out_dir) / f"params_{rank}.npz", **params)
@@ -42,6 +43,4 @@ def main(out_dir, data_dir, steps, batch):
 
 
 if __name__ == "__main__":
-    import jax.experimental.multihost_utils  # noqa: F401
-
     main(sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))

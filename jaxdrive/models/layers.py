@@ -11,13 +11,48 @@ def init_conv(key, kernel, in_channels, out_channels):
     return {"w": w, "b": jnp.zeros((out_channels,))}
 
 
+# Strided convs on at least this many input channels run as space-to-depth
+# stride-1 convs (`_conv_space_to_depth`); below it (the RGB layer) the direct
+# conv is faster. Measured on XLA CPU, see benchmarks/README.md.
+SPACE_TO_DEPTH_MIN_CHANNELS = 8
+
+
 def conv(params, x, stride):
     """VALID convolution of NHWC `x` with HWIO weights, plus bias."""
     w = params["w"].astype(x.dtype)
-    y = lax.conv_general_dilated(
+    if stride > 1 and x.shape[-1] >= SPACE_TO_DEPTH_MIN_CHANNELS:
+        y = _conv_space_to_depth(x, w, stride)
+    else:
+        y = _conv_direct(x, w, stride)
+    return y + params["b"].astype(x.dtype)
+
+
+def _conv_direct(x, w, stride):
+    return lax.conv_general_dilated(
         x, w, (stride, stride), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")
     )
-    return y + params["b"].astype(x.dtype)
+
+
+def _conv_space_to_depth(x, w, stride):
+    """The same VALID strided conv as a stride-1 conv on s x s blocks of the input.
+
+    x is cut into s x s blocks stacked on channels ([B, H/s, W/s, s*s*C]), the
+    k x k kernel is zero-padded to a multiple of s and cut the same way
+    (ceil(k/s) x ceil(k/s) taps of s*s*C channels). Same sums (the padded taps
+    are zeros), but no strided windows, whose gradients XLA CPU runs slowly.
+    """
+    s, k = stride, w.shape[0]
+    b, h, wd, c = x.shape
+    out_h, out_w = (h - k) // s + 1, (wd - k) // s + 1
+    hp, wp = -(-h // s) * s, -(-wd // s) * s
+    if (hp, wp) != (h, wd):
+        x = jnp.pad(x, ((0, 0), (0, hp - h), (0, wp - wd), (0, 0)))
+    x = x.reshape(b, hp // s, s, wp // s, s, c).transpose(0, 1, 3, 2, 4, 5)
+    x = x.reshape(b, hp // s, wp // s, s * s * c)
+    kb = -(-k // s)
+    w = jnp.pad(w, ((0, kb * s - k), (0, kb * s - k), (0, 0), (0, 0)))
+    w = w.reshape(kb, s, kb, s, c, -1).transpose(0, 2, 1, 3, 4, 5).reshape(kb, kb, s * s * c, -1)
+    return _conv_direct(x, w, 1)[:, :out_h, :out_w]
 
 
 def init_stacked_dense(key, num_stacks, in_features, out_features, scale="lecun"):

@@ -13,8 +13,9 @@ maxima over windows of 2^k cells. Done along W, then along H; exact, because
 max is idempotent.
 """
 
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
+from jax import lax
 
 BOX_TYPES = ("big_v", "big_h", "medium", "small")
 
@@ -152,3 +153,114 @@ def roi_max_pool(features, boxes, output_size=(4, 4)):
 
     empty = (h_hi <= h_lo)[:, :, None] | (w_hi <= w_lo)[:, None, :]  # [R, bins_h, bins_w]
     return jnp.where(empty[None, :, :, :, None], jnp.zeros((), pooled.dtype), pooled)
+
+
+def static_bin_edges(boxes, feature_hw, output_size=(4, 4)):
+    """`_bin_edges` in NumPy for concrete boxes: (h [R, bins_h, 2], w [R, bins_w, 2]) ints.
+
+    Each row is a [lo, hi) cell range, clipped to the map, exactly as
+    torchvision's roi_pool computes them in float32.
+    """
+    boxes = np.asarray(boxes, np.float32)
+    height, width = feature_hw
+
+    def edges(start, end, size, bins):
+        start = (np.sign(start) * np.floor(np.abs(start) + np.float32(0.5))).astype(np.int32)
+        end = (np.sign(end) * np.floor(np.abs(end) + np.float32(0.5))).astype(np.int32)
+        bin_size = np.maximum(end - start + 1, 1).astype(np.float32) / np.float32(bins)
+        p = np.arange(bins, dtype=np.float32)
+        lo = np.floor(p[None] * bin_size[:, None]).astype(np.int32) + start[:, None]
+        hi = np.ceil((p[None] + 1) * bin_size[:, None]).astype(np.int32) + start[:, None]
+        return np.stack([np.clip(lo, 0, size), np.clip(hi, 0, size)], axis=-1)
+
+    bins_h, bins_w = output_size
+    return (
+        edges(boxes[:, 1], boxes[:, 3], height, bins_h),
+        edges(boxes[:, 0], boxes[:, 2], width, bins_w),
+    )
+
+
+def _window_maxima(x, axis, max_level):
+    """[M_0, ..., M_L]: M_k[i] = max of x[i : i + 2^k] along `axis`, by static slices."""
+    levels = [x]
+    for k in range(max_level):
+        prev, step = levels[-1], 2**k
+        n = prev.shape[axis]
+        levels.append(
+            jnp.maximum(lax.slice_in_dim(prev, 0, n - step, axis=axis),
+                        lax.slice_in_dim(prev, step, n, axis=axis))
+        )  # fmt: skip
+    return levels
+
+
+def _static_range_max(levels, lo, hi, axis, stride=1, offset=0):
+    """Max over static ranges [lo, hi) (int [Q], hi > lo) along `axis`, stacked there.
+
+    Each range is two lookups in one level of `levels`, max(M_k[lo], M_k[hi - 2^k]),
+    k = floor(log2(hi - lo)); queries are grouped by level, then put back in order.
+    With `stride` and `offset` (int [Q]) the table is read at i * stride + offset
+    (a [rows * columns] flattened table, one column per query).
+    """
+    offset = np.broadcast_to(offset, lo.shape)
+    k = np.floor(np.log2(hi - lo)).astype(np.int64)
+    parts, order = [], np.empty(len(lo), np.int64)
+    done = 0
+    for level in np.unique(k):
+        sel = np.nonzero(k == level)[0]
+        table = levels[level]
+        first = lo[sel] * stride + offset[sel]
+        second = (hi[sel] - 2**level) * stride + offset[sel]
+        parts.append(jnp.maximum(jnp.take(table, first, axis=axis),
+                                 jnp.take(table, second, axis=axis)))  # fmt: skip
+        order[sel] = np.arange(done, done + len(sel))
+        done += len(sel)
+    out = jnp.concatenate(parts, axis=axis) if len(parts) > 1 else parts[0]
+    if (order != np.arange(len(order))).any():
+        out = jnp.take(out, order, axis=axis)
+    return out
+
+
+def roi_max_pool_static(features, boxes, output_size=(4, 4)):
+    """`roi_max_pool` for boxes known when tracing (a NumPy array): same values, faster.
+
+    The bin ranges are computed in NumPy, so the pool is static slices and
+    gathers with constant indices: a max over each distinct column range,
+    then over each bin's rows (range-max by doubling windows, as in
+    `roi_max_pool`). The map is pooled as [H, W, B, C], so every gather moves
+    whole [B, C] planes.
+    """
+    boxes = np.asarray(boxes, np.float32)
+    batch, height, width, channels = features.shape
+    h_edges, w_edges = static_bin_edges(boxes, (height, width), output_size)
+    r, bins_h, bins_w = len(boxes), output_size[0], output_size[1]
+    empty = (h_edges[:, :, None, 1] <= h_edges[:, :, None, 0]) | (
+        w_edges[:, None, :, 1] <= w_edges[:, None, :, 0]
+    )  # [R, bins_h, bins_w]
+    # An empty bin reads one valid cell here and is zeroed at the end.
+    h_edges = _nonempty(h_edges, height)
+    w_edges = _nonempty(w_edges, width)
+
+    x = jnp.transpose(features, (1, 2, 0, 3))  # [H, W, B, C]
+    # Along W, once per distinct column range: [H, Qw, B, C].
+    w_ranges, w_index = np.unique(w_edges.reshape(-1, 2), axis=0, return_inverse=True)
+    w_len = w_ranges[:, 1] - w_ranges[:, 0]
+    levels = _window_maxima(x, 1, int(np.floor(np.log2(w_len.max()))))
+    cols = _static_range_max(levels, w_ranges[:, 0], w_ranges[:, 1], axis=1)
+
+    # Along H, per (box, bin_h, bin_w): rows of (box, bin_h) in column (box, bin_w).
+    qw = np.broadcast_to(w_index.reshape(r, 1, bins_w), (r, bins_h, bins_w)).ravel()
+    lo = np.broadcast_to(h_edges[:, :, None, 0], (r, bins_h, bins_w)).ravel()
+    hi = np.broadcast_to(h_edges[:, :, None, 1], (r, bins_h, bins_w)).ravel()
+    levels = _window_maxima(cols, 0, int(np.floor(np.log2((hi - lo).max()))))
+    n_cols = cols.shape[1]
+    flat = [t.reshape(t.shape[0] * n_cols, batch, channels) for t in levels]
+    pooled = _static_range_max(flat, lo, hi, axis=0, stride=n_cols, offset=qw)
+    pooled = pooled.reshape(r, bins_h, bins_w, batch, channels)
+    if empty.any():
+        pooled = jnp.where(jnp.asarray(empty)[..., None, None], jnp.zeros((), pooled.dtype), pooled)
+    return jnp.transpose(pooled, (3, 0, 1, 2, 4))
+
+
+def _nonempty(edges, size):
+    lo = np.minimum(edges[..., 0], size - 1)
+    return np.stack([lo, np.maximum(edges[..., 1], lo + 1)], axis=-1)
