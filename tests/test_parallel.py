@@ -83,3 +83,37 @@ def test_two_processes_agree_and_one_checkpoint_restores(corl2017_folder, tmp_pa
 
     for i, leaf in enumerate(jax.tree.leaves(params)):
         np.testing.assert_array_equal(np.asarray(leaf), p0[f"p{i}"])
+
+
+SHARDED_EVAL = """
+import json, sys, jax
+from jaxdrive.evaluation import closed_loop, suites
+groups = suites.get_suite("smoke")
+scenarios, ids = closed_loop.build_scenarios(groups)
+states, _, _ = closed_loop.drive(closed_loop.expert_policy(), None, scenarios,
+                                 closed_loop.episode_keys(ids), shard=True)
+print(json.dumps({"devices": jax.device_count(), "episodes": closed_loop.episode_results(states, ids)}))
+"""
+
+
+def test_sharded_evaluation_matches_unsharded():
+    from jaxdrive.evaluation import closed_loop, suites
+
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=3"}
+    result = subprocess.run([sys.executable, "-c", SHARDED_EVAL], capture_output=True, text=True,
+                            env=env, cwd=ROOT)  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    sharded = json.loads(result.stdout.strip().splitlines()[-1])
+    assert sharded["devices"] == 3  # 4 episodes: padded to 6 and cut back
+    scenarios, ids = closed_loop.build_scenarios(suites.get_suite("smoke"))
+    states, _, _ = closed_loop.drive(closed_loop.expert_policy(), None, scenarios,
+                                     closed_loop.episode_keys(ids), shard=False)  # fmt: skip
+    plain = closed_loop.episode_results(states, ids)
+    assert len(sharded["episodes"]) == len(plain) == 4
+    for a, b in zip(sharded["episodes"], plain):
+        assert a.keys() == b.keys()
+        for k in a:
+            if isinstance(b[k], float):
+                assert a[k] == pytest.approx(b[k], rel=1e-5, abs=1e-5), k
+            else:
+                assert a[k] == b[k], k

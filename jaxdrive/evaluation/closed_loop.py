@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrive import parallel
 from jaxdrive.models import preprocess
 from jaxdrive.sim import dynamics, env, expert
 from jaxdrive.sim import route as route_lib
@@ -62,15 +63,24 @@ def _drive_chunk(policy, params, states, length, record=False):
     return jax.lax.scan(body, states, None, length=length)
 
 
-def drive(policy, params, scenarios, keys, chunk=50, record=False):
+def drive(policy, params, scenarios, keys, chunk=50, record=False, shard=True):
     """Drives a batch of episodes to the end.
 
     scenarios: stacked Scenario [B]; keys: [B] PRNG keys.
     Returns (final states [B], records or None, stats dict with steps and wall time).
     With record=True, per-step frames, steer, command and attention are returned
-    stacked [T, B, ...] (use for a few episodes only).
+    stacked [T, B, ...] (use for a few episodes only). With several devices and
+    shard=True the episodes are split across them (the batch axis on the mesh;
+    padded to a multiple of the device count, the padding dropped after).
     """
     start = time.perf_counter()
+    num = int(keys.shape[0])
+    mesh = parallel.data_mesh()
+    if shard and mesh.devices.size > 1:
+        pad = -num % mesh.devices.size
+        take = np.concatenate([np.arange(num), np.full(pad, num - 1)]).astype(np.int32)
+        scenarios, keys = jax.tree.map(lambda x: jnp.asarray(x)[take], (scenarios, keys))
+        scenarios, keys = jax.device_put((scenarios, keys), parallel.batch_sharding(mesh))
     states = jax.jit(jax.vmap(env.reset))(keys, scenarios)
     max_steps = int(np.max(np.asarray(scenarios.timeout_steps)))
     records, steps = [], 0
@@ -80,12 +90,11 @@ def drive(policy, params, scenarios, keys, chunk=50, record=False):
         steps += length
         if record:
             records.append(rec)
-    jax.block_until_ready(states)
-    stats = {"steps": steps, "episodes": int(scenarios.timeout_steps.shape[0]),
-             "frames": steps * int(scenarios.timeout_steps.shape[0]),
+    states = jax.tree.map(lambda x: np.asarray(x)[:num], jax.device_get(states))
+    stats = {"steps": steps, "episodes": num, "frames": steps * num,
              "wall_s": time.perf_counter() - start}  # fmt: skip
     if record and records:
-        records = jax.tree.map(lambda *xs: np.concatenate(xs), *records)
+        records = jax.tree.map(lambda *xs: np.concatenate(xs)[:, :num], *records)
     return states, (records if record else None), stats
 
 
