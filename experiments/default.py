@@ -1,7 +1,12 @@
-"""The `make train` default: the paper's model at the paper's resolution, on a CPU budget.
+"""The `make train` default: the paper's model at the paper's resolution, sized for a 2-core CPU.
 
-Adam 1e-4 and batch 64 as the paper; the step budget is sized for this 2-core
-machine. Point it at data with --config.data.corl2017_dir (see README).
+What changes from `paper`, and why: the data are collected by the simulator's
+expert (town1, the four training weathers, CIL noise injection; 60 episodes x
+2 files x 200 frames = 24,000 frames, a few minutes), and training stops after
+300 steps of batch 64 (19,200 images, under one epoch) so that collection,
+dataset build and training finish in under 45 minutes on this machine. Adam
+1e-4, batch 64, 264 x 600 input and the 48-box grid are the paper's.
+`EXPERIMENT=paper` runs the full schedule (20 epochs) for users with a GPU.
 """
 
 from experiments import paper
@@ -9,9 +14,12 @@ from experiments import paper
 
 def get_config(arg=None):
     config = paper.get_config(arg)
+    config.data.source = "sim"
+    config.data.corl2017_dir = "data/sim_town1"
+    config.data.sim.episodes = 60
     config.num_train_steps = 300
     config.log_every_steps = 10
     config.eval_every_steps = 100
-    config.checkpoint_every_steps = 100
+    config.checkpoint_every_steps = 50
     config.eval_batches = 5
     return config

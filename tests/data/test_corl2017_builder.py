@@ -248,3 +248,22 @@ def test_missing_or_empty_folder_is_a_clear_error(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="holds no 'data_\\*.h5' files"):
         _build(tmp_path / "empty", tmp_path / "tfds")
+
+
+def test_split_larger_than_the_write_buffer_builds_without_tensorflow(tmp_path, monkeypatch):
+    """TFDS spills splits over its in-memory buffer (1 GB) to disk; here forced at 64 KB."""
+    from tensorflow_datasets.core import shuffle
+
+    monkeypatch.setattr(shuffle, "MAX_MEM_BUFFER_SIZE", 64 << 10)
+    synthetic.write_dataset(tmp_path / "src", num_files=3, frames_per_file=8, seed=4)
+    builder = _build(tmp_path / "src", tmp_path / "tfds", validation_fraction=0.34)
+    in_memory = tmp_path / "in_memory"
+    monkeypatch.undo()
+    reference = _build(tmp_path / "src", in_memory, validation_fraction=0.34)
+    train, _ = corl2017_tfds.split_files(tmp_path / "src", 0.34)
+    ds, ref = builder.as_data_source(split="train"), reference.as_data_source(split="train")
+    rgb = np.concatenate([corl2017.read_file(p)[0] for p in train])
+    assert len(ds) == len(rgb) == 16
+    for i in range(len(ds)):
+        np.testing.assert_array_equal(ds[i]["frame"], rgb[i])
+        np.testing.assert_array_equal(ds[i]["frame"], ref[i]["frame"])
