@@ -221,3 +221,39 @@ def test_full_disk_fails_clearly_and_keeps_earlier_files(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert [p.read_bytes() for p in paths] == before
     assert sorted(os.listdir(tmp_path)) == ["data_00000.h5", "data_00001.h5"]
+
+
+BUILD_SCRIPT = """
+import sys
+import data_pipelines.corl2017 as corl2017_tfds
+corl2017_tfds.prepare(sys.argv[1], sys.argv[2], validation_fraction=0.25)
+print("built", flush=True)
+"""
+
+
+@pytest.mark.slow
+def test_killed_tfds_build_resumes_to_identical_shards(tmp_path):
+    import hashlib
+
+    src = tmp_path / "src"
+    synthetic.write_dataset(src, num_files=8, frames_per_file=100, seed=5)
+
+    def build(data_dir, kill_when=None):
+        with subprocess.Popen([sys.executable, "-c", BUILD_SCRIPT, str(src), str(data_dir)], cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True) as proc:  # fmt: skip
+            if kill_when is not None:
+                _wait_for(kill_when, proc)
+                proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            return proc.returncode
+
+    def shards(data_dir):
+        files = sorted(p for p in Path(data_dir).rglob("*.array_record*") if "incomplete" not in str(p))
+        return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
+
+    killed = tmp_path / "killed"
+    build(killed, kill_when=lambda: any("incomplete" in str(p) for p in killed.rglob("*")))
+    assert not shards(killed), "the build finished before the kill; nothing was tested"
+    assert build(killed) == 0
+    assert build(tmp_path / "clean") == 0
+    assert shards(killed) and shards(killed) == shards(tmp_path / "clean")

@@ -40,7 +40,7 @@ import tqdm
 from absl import logging
 from etils import epath
 
-from data_pipelines.corl2017 import tf_free_shuffle
+from data_pipelines.corl2017 import tfds_patches
 from jaxdrive.data import corl2017
 
 VERSION = tfds.core.Version("1.0.0")
@@ -328,7 +328,7 @@ def prepare(manual_dir, data_dir, validation_fraction=0.1, skip_bad_files=False,
     if built and not overwrite:
         _check_source_unchanged(builder, manual_dir, validation_fraction)
         return builder
-    tf_free_shuffle.install()  # splits over TFDS's 1 GB write buffer spill to disk
+    tfds_patches.install()  # identical bytes every run; spilling to disk without TensorFlow
     mode = tfds.download.GenerateMode.REUSE_DATASET_IF_EXISTS
     if overwrite:
         mode = tfds.download.GenerateMode.REUSE_CACHE_IF_EXISTS

@@ -1,6 +1,10 @@
-"""Lets TFDS spill its write buffer to disk without TensorFlow.
+"""Two fixes to TFDS's write path, installed by the builder before it writes.
 
-TFDS writes a split through `tensorflow_datasets.core.shuffle.Shuffler`, which
+1. Byte-identical shards from run to run. TFDS serialises each example as a
+   tf.train.Example proto, whose feature map protobuf writes in a hash order
+   seeded per process; the same data gave different bytes in every process.
+   Deterministic serialisation sorts the map: same content, same bytes.
+2. Spilling to disk without TensorFlow. TFDS writes a split through `tensorflow_datasets.core.shuffle.Shuffler`, which
 keeps up to 1 GB in memory and then spills to temporary bucket files opened
 with `tf.io.gfile` (and catches `tf.errors.ResourceExhaustedError`). Those are
 its only uses of TensorFlow on the array_record write path, so a split over
@@ -31,11 +35,14 @@ def _gfile_module():
     return types.SimpleNamespace(io=types.SimpleNamespace(gfile=gfile), errors=errors)
 
 
-def install():
-    """Points TFDS's shuffler at local-file I/O when TensorFlow is not installed."""
-    if importlib.util.find_spec("tensorflow") is not None:
-        return False
-    from tensorflow_datasets.core import shuffle
+def _serialize_deterministically(self, example):
+    return self.get_tf_example(example).SerializeToString(deterministic=True)
 
-    shuffle.tf = _gfile_module()
-    return True
+
+def install():
+    """Deterministic example bytes; local-file spilling when TensorFlow is not installed."""
+    from tensorflow_datasets.core import example_serializer, shuffle
+
+    example_serializer.ExampleSerializer.serialize_example = _serialize_deterministically
+    if importlib.util.find_spec("tensorflow") is None:
+        shuffle.tf = _gfile_module()
