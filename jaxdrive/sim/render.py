@@ -1,0 +1,387 @@
+"""The CoRL2017 camera, rendered straight to the 88 x 200 crop (pure jnp, per-pixel rays).
+
+CARLA's camera: 800 x 600, 100 degrees horizontal field of view, 2.0 m forward
+of the car's centre and 1.4 m up, pitched 15 degrees down. The dataset crops
+rows 115:510 and resizes to 200 x 88; here each output pixel's ray is computed
+from that crop geometry directly, so the frames match without rendering the
+800 x 600 image. The ground is found by intersecting each ray with the ground
+plane and sampling the town's raster; buildings, poles, trees, vehicles and
+pedestrians are boxes, hit by exact slab ray-box tests. To keep the cost fixed,
+only the K_STATIC nearest static boxes (and the nearest vehicles and
+pedestrians) are traced per frame.
+
+Conventions: world x east, y north, z up (m); yaw in rad from +x, counter-clockwise.
+Rays are (forward, left, up) in the car's frame.
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdrive.sim import weather as weather_lib
+from jaxdrive.sim import world as world_lib
+
+IMAGE_W, IMAGE_H = 800, 600  # CARLA's camera image (px)
+FOV_DEG = 100.0
+FOCAL = (IMAGE_W / 2) / np.tan(np.radians(FOV_DEG / 2))  # px
+CROP_TOP, CROP_BOTTOM = 115, 510  # rows of the 800 x 600 image kept by the dataset
+OUT_H, OUT_W = 88, 200
+CAMERA_FORWARD, CAMERA_UP = 2.0, 1.4  # m, from the car's centre on the ground
+PITCH = np.radians(15.0)  # down
+
+K_STATIC, K_VEHICLES, K_PEDESTRIANS = 20, 6, 6
+RENDER_BOX_FIELDS = world_lib.BOX_FIELDS + 1  # static box fields + yaw (rad)
+_FAR = 1e9
+
+
+def pixel_to_image(row, col):
+    """Output pixel centre (row, col) -> (u, v) in the 800 x 600 image, in px.
+
+    (u, v) are continuous coordinates whose integers are pixel edges, as image
+    resizing maps them: the output pixel covers [4 col, 4 col + 4] horizontally.
+    """
+    u = (np.asarray(col, np.float64) + 0.5) * IMAGE_W / OUT_W
+    v = CROP_TOP + (np.asarray(row, np.float64) + 0.5) * (CROP_BOTTOM - CROP_TOP) / OUT_H
+    return u, v
+
+
+def horizon_row():
+    """The (fractional) output row whose centre sees the horizon: above it, sky."""
+    v = IMAGE_H / 2 - FOCAL * np.tan(PITCH)
+    return (v - CROP_TOP) * OUT_H / (CROP_BOTTOM - CROP_TOP) - 0.5
+
+
+@functools.cache
+def camera_rays(supersample=1):
+    """Unit rays float32 [88 s, 200 s, 3] in the car frame (forward, left, up)."""
+    s = supersample
+    rows = (np.arange(OUT_H * s) + 0.5) / s - 0.5
+    cols = (np.arange(OUT_W * s) + 0.5) / s - 0.5
+    u, v = pixel_to_image(rows[:, None], cols[None, :])
+    xc = (u - IMAGE_W / 2) / FOCAL  # right
+    yc = (v - IMAGE_H / 2) / FOCAL  # down
+    c, sn = np.cos(PITCH), np.sin(PITCH)
+    forward = c - yc * sn
+    up = -sn - yc * c
+    left = -xc
+    rays = np.stack(np.broadcast_arrays(forward, left, up), -1)
+    return (rays / np.linalg.norm(rays, axis=-1, keepdims=True)).astype(np.float32)
+
+
+def camera_pose(position, heading):
+    """Camera (x, y) in m from the car's centre position [2] and heading (rad)."""
+    return position + CAMERA_FORWARD * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
+
+
+def _hash(a, b, c=0):
+    """Integer hash of int32 arrays -> float32 in [0, 1): procedural texture and rain."""
+    h = a.astype(jnp.uint32) * jnp.uint32(374761393) + b.astype(jnp.uint32) * jnp.uint32(668265263)
+    h = h + jnp.asarray(c).astype(jnp.uint32) * jnp.uint32(2246822519)
+    h = (h ^ (h >> 13)) * jnp.uint32(1274126177)
+    h = h ^ (h >> 16)
+    return (h >> 8).astype(jnp.float32) / float(1 << 24)
+
+
+def scene_boxes(
+    static_boxes, cam_xy, cam_yaw, vehicle_pose, vehicle_active, pedestrian_pose, pedestrian_active
+):
+    """The boxes one frame traces: float32 [K_STATIC + K_VEHICLES + K_PEDESTRIANS, 12].
+
+    static_boxes [NB, 11]; vehicle_pose [V, 3] and pedestrian_pose [P, 3] as
+    (x, y, yaw); the nearest of each kind are kept by a top-k on distance.
+    Boxes behind the camera count as far, since they cannot be seen.
+    """
+    fwd = jnp.stack([jnp.cos(cam_yaw), jnp.sin(cam_yaw)])
+
+    def distance(centre, half):
+        rel = centre - cam_xy
+        nearest = jnp.clip(cam_xy, centre - half, centre + half) - cam_xy
+        behind = (rel @ fwd + jnp.abs(half).max(-1)) < -1.0
+        return jnp.linalg.norm(nearest, axis=-1) + jnp.where(behind, 1e4, 0.0)
+
+    d = distance(static_boxes[:, 0:2], static_boxes[:, 3:5])
+    k = min(K_STATIC, static_boxes.shape[0])
+    _, idx = jax.lax.top_k(-d, k)
+    static = jnp.concatenate([static_boxes[idx], jnp.zeros((k, 1), jnp.float32)], -1)
+    parts = [static]
+    for pose, active, count, kind, size in (
+        (vehicle_pose, vehicle_active, K_VEHICLES, world_lib.VEHICLE, (2.3, 1.0, 1.55)),
+        (pedestrian_pose, pedestrian_active, K_PEDESTRIANS, world_lib.PEDESTRIAN, (0.25, 0.3, 1.8)),
+    ):
+        n = pose.shape[0]
+        k = min(count, n)
+        if k == 0:
+            continue
+        dist = jnp.where(active, distance(pose[:, :2], jnp.full((n, 2), size[0])), _FAR)
+        _, idx = jax.lax.top_k(-dist, k)
+        colour = _palette(kind)[idx % _palette(kind).shape[0]]
+        far = jnp.where(active[idx], 0.0, 1e6)[:, None]
+        parts.append(
+            jnp.concatenate(
+                [
+                    pose[idx, :2] + far,
+                    jnp.zeros((k, 1)),
+                    jnp.broadcast_to(jnp.array(size[:2]), (k, 2)),
+                    jnp.full((k, 1), size[2]),
+                    jnp.full((k, 1), float(kind)),
+                    colour,
+                    (idx % 3)[:, None].astype(jnp.float32),
+                    pose[idx, 2:3],
+                ],
+                -1,
+            )
+        )
+    return jnp.concatenate(parts, 0).astype(jnp.float32)
+
+
+def _palette(kind):
+    if kind == world_lib.VEHICLE:  # red, blue, white, dark grey, silver, green, yellow
+        return jnp.array(
+            [
+                [0.65, 0.05, 0.05],
+                [0.08, 0.15, 0.55],
+                [0.85, 0.85, 0.85],
+                [0.15, 0.15, 0.17],
+                [0.55, 0.56, 0.58],
+                [0.10, 0.40, 0.18],
+                [0.80, 0.65, 0.10],
+            ]
+        )
+    return jnp.array(
+        [
+            [0.7, 0.2, 0.2],
+            [0.2, 0.35, 0.7],
+            [0.85, 0.8, 0.3],
+            [0.25, 0.55, 0.3],
+            [0.9, 0.9, 0.9],
+            [0.4, 0.25, 0.5],
+        ]
+    )
+
+
+def _safe_inverse(x):
+    return 1.0 / jnp.where(jnp.abs(x) < 1e-9, 1e-9, x)
+
+
+def _trace(rays, origin, boxes, num_axis_aligned):
+    """Nearest box hit per ray: (t [P], box index [P], face axis [P]; t = _FAR if none).
+
+    The first num_axis_aligned boxes have no yaw (the static ones): their slab
+    tests reuse the rays' inverse directions, the others rotate the ray first.
+    """
+    ox, oy, oz = origin
+    dx, dy, dz = rays[:, 0], rays[:, 1], rays[:, 2]
+    inv_dx, inv_dy, inv_z = _safe_inverse(dx), _safe_inverse(dy), _safe_inverse(dz)
+
+    def slab(carry, b, i, lox, loy, inv_x, inv_y):
+        t_best, i_best, a_best = carry
+        tx1, tx2 = (-b[3] - lox) * inv_x, (b[3] - lox) * inv_x
+        ty1, ty2 = (-b[4] - loy) * inv_y, (b[4] - loy) * inv_y
+        tz1, tz2 = (b[2] - oz) * inv_z, (b[5] - oz) * inv_z
+        nx, ny, nz = jnp.minimum(tx1, tx2), jnp.minimum(ty1, ty2), jnp.minimum(tz1, tz2)
+        t_near = jnp.maximum(jnp.maximum(nx, ny), nz)
+        t_far = jnp.minimum(
+            jnp.minimum(jnp.maximum(tx1, tx2), jnp.maximum(ty1, ty2)), jnp.maximum(tz1, tz2)
+        )
+        hit = (t_near <= t_far) & (t_near > 0) & (t_near < t_best)
+        axis = jnp.where(t_near == nx, 0, jnp.where(t_near == ny, 1, 2))
+        return (
+            jnp.where(hit, t_near, t_best),
+            jnp.where(hit, i, i_best),
+            jnp.where(hit, axis, a_best),
+        )
+
+    def aligned_box(carry, box_and_index):
+        b, i = box_and_index
+        return slab(carry, b, i, ox - b[0], oy - b[1], inv_dx, inv_dy), None
+
+    def rotated_box(carry, box_and_index):
+        b, i = box_and_index
+        cb, sb = jnp.cos(b[11]), jnp.sin(b[11])
+        lox = cb * (ox - b[0]) + sb * (oy - b[1])
+        loy = -sb * (ox - b[0]) + cb * (oy - b[1])
+        inv_x = _safe_inverse(cb * dx + sb * dy)
+        inv_y = _safe_inverse(-sb * dx + cb * dy)
+        return slab(carry, b, i, lox, loy, inv_x, inv_y), None
+
+    n = rays.shape[0]
+    carry = (jnp.full(n, _FAR, jnp.float32), jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.int32))
+    index = jnp.arange(boxes.shape[0])
+    k = num_axis_aligned
+    carry, _ = jax.lax.scan(aligned_box, carry, (boxes[:k], index[:k]), unroll=2)
+    if boxes.shape[0] > k:
+        carry, _ = jax.lax.scan(rotated_box, carry, (boxes[k:], index[k:]), unroll=2)
+    return carry
+
+
+def _sky(w, d):
+    top, horizon = weather_lib.param(w, "sky_top"), weather_lib.param(w, "sky_horizon")
+    g = jnp.clip(d[:, 2], 0.0, 1.0) ** 0.6
+    colour = horizon * (1 - g[:, None]) + top * g[:, None]
+    cos_sun = d @ weather_lib.param(w, "sun_dir")
+    glow = 0.35 * jnp.exp((cos_sun - 1) * 30) + 0.8 * jnp.exp((cos_sun - 1) * 900)
+    glow = glow * (1 - weather_lib.param(w, "clouds"))
+    return colour + glow[:, None] * weather_lib.param(w, "light")
+
+
+# Ground class -> (base colour, texture amplitude).
+_GROUND = np.zeros((8, 4), np.float32)
+_GROUND[world_lib.GRASS] = (0.27, 0.44, 0.17, 0.35)
+_GROUND[world_lib.ROAD] = (0.31, 0.31, 0.33, 0.22)
+_GROUND[world_lib.MARKING] = (0.86, 0.86, 0.84, 0.08)
+_GROUND[world_lib.SIDEWALK] = (0.63, 0.63, 0.61, 0.10)
+_GROUND[world_lib.CURB] = (0.52, 0.52, 0.52, 0.10)
+_GROUND[world_lib.LOT] = (0.36, 0.31, 0.27, 0.20)
+
+
+def ground_lookup(world, town, gx, gy):
+    """Ground map texels (uint8) at world points (m); grass outside the map."""
+    res = world_lib.RESOLUTION
+    j = jnp.floor((gx - world["origin"][town, 0]) / res).astype(jnp.int32)
+    i = jnp.floor((gy - world["origin"][town, 1]) / res).astype(jnp.int32)
+    h, w = world["shape"][town, 0], world["shape"][town, 1]
+    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    texel = world["ground"][town, jnp.clip(i, 0, h - 1), jnp.clip(j, 0, w - 1)]
+    return jnp.where(inside, texel, jnp.uint8(world_lib.GRASS)), i, j
+
+
+def _ground_colour(cls, i, j, gx, gy):
+    base = jnp.asarray(_GROUND)[cls]
+    fine = _hash(i // 2, j // 2) - 0.5
+    coarse = _hash(i // 12, j // 12, 7) - 0.5
+    colour = base[:, :3] * (1 + base[:, 3:4] * (fine + 0.6 * coarse)[:, None])
+    # Sidewalk slabs: darker seams every 2 m.
+    seam = (jnp.mod(gx, 2.0) < 0.12) | (jnp.mod(gy, 2.0) < 0.12)
+    return jnp.where(((cls == world_lib.SIDEWALK) & seam)[:, None], colour * 0.82, colour)
+
+
+def _box_colour(box, axis, hit_local, z, sky_reflection):
+    """Colour of box faces with their detail: windows, car glass and wheels, clothes."""
+    kind, base = box[:, 6], box[:, 7:10]
+    u = jnp.where(axis == 0, hit_local[:, 1], hit_local[:, 0])
+    side = axis != 2
+    window = (
+        side
+        & (jnp.mod(u / 3.2 + box[:, 10] * 0.3, 1.0) > 0.28)
+        & (jnp.mod(u / 3.2 + box[:, 10] * 0.3, 1.0) < 0.72)
+        & (jnp.mod((z - 0.6) / 3.0, 1.0) > 0.35)
+        & (jnp.mod((z - 0.6) / 3.0, 1.0) < 0.8)
+        & (z > 1.5)
+        & (z < box[:, 5] - 0.8)
+    )
+    glass = jnp.array([0.13, 0.16, 0.2]) + 0.25 * sky_reflection
+    colour = jnp.where(((kind == world_lib.BUILDING) & window)[:, None], glass, base)
+    car_glass = (kind == world_lib.VEHICLE) & side & (z > 0.95) & (z < 1.42)
+    wheel = (kind == world_lib.VEHICLE) & (z < 0.35)
+    colour = jnp.where(car_glass[:, None], 0.6 * glass, colour)
+    colour = jnp.where(wheel[:, None], jnp.array([0.05, 0.05, 0.05]), colour)
+    ped = kind == world_lib.PEDESTRIAN
+    colour = jnp.where((ped & (z > 1.55))[:, None], jnp.array([0.75, 0.6, 0.48]), colour)
+    colour = jnp.where((ped & (z < 0.85))[:, None], jnp.array([0.15, 0.15, 0.28]), colour)
+    return colour
+
+
+def render(
+    world, town, weather_row, cam_xy, cam_yaw, boxes, step, supersample=1, num_static=K_STATIC
+):
+    """One camera frame: uint8 [88, 200, 3].
+
+    world: `world.stacked_world()`; town: int32 [] town id; weather_row: [NUM_PARAMS];
+    cam_xy [2] (m) and cam_yaw (rad): the camera pose (see camera_pose);
+    boxes: [K, 12] from scene_boxes, the first num_static of them without yaw;
+    step: int32 [] (animates the rain).
+    """
+    rays_car = jnp.asarray(camera_rays(supersample)).reshape(-1, 3)
+    c, s = jnp.cos(cam_yaw), jnp.sin(cam_yaw)
+    d = jnp.stack(
+        [
+            rays_car[:, 0] * c - rays_car[:, 1] * s,
+            rays_car[:, 0] * s + rays_car[:, 1] * c,
+            rays_car[:, 2],
+        ],
+        -1,
+    )
+    origin = (cam_xy[0], cam_xy[1], jnp.float32(CAMERA_UP))
+    t_box, idx, axis = _trace(d, origin, boxes, min(num_static, boxes.shape[0]))
+    t_ground = jnp.where(d[:, 2] < -1e-6, CAMERA_UP / -d[:, 2], _FAR)
+    w = weather_row
+    light, ambient = weather_lib.param(w, "light"), weather_lib.param(w, "ambient")
+    sun = weather_lib.param(w, "sun_dir")
+    wet = weather_lib.param(w, "wetness")
+
+    # Ground.
+    tg = jnp.minimum(t_ground, 5e3)  # keeps far texel indices inside int32
+    gx, gy = cam_xy[0] + tg * d[:, 0], cam_xy[1] + tg * d[:, 1]
+    texel, i, j = ground_lookup(world, town, gx, gy)
+    cls = (texel & 15).astype(jnp.int32)
+    ground = (
+        _ground_colour(cls, i, j, gx, gy)
+        * light
+        * (ambient + (1 - ambient) * jnp.maximum(sun[2], 0))
+    )
+    paved = (
+        (cls == world_lib.ROAD)
+        | (cls == world_lib.MARKING)
+        | (cls == world_lib.SIDEWALK)
+        | (cls == world_lib.CURB)
+    )
+    puddle = jnp.clip((_hash(i // 15, j // 15, 3) - 0.2) * 2.0, 0.0, 1.0)
+    mirrored = d * jnp.array([1.0, 1.0, -1.0])
+    fresnel = (0.15 + 0.85 * (1 - jnp.abs(d[:, 2])) ** 5) * wet * (0.4 + 0.6 * puddle) * paved
+    ground = ground * (1 - 0.4 * wet * paved)[:, None] + fresnel[:, None] * _sky(w, mirrored) * 0.8
+
+    # Boxes.
+    box = boxes[idx]
+    cb, sb = jnp.cos(box[:, 11]), jnp.sin(box[:, 11])
+    hx, hy = cam_xy[0] + t_box * d[:, 0] - box[:, 0], cam_xy[1] + t_box * d[:, 1] - box[:, 1]
+    local = jnp.stack([cb * hx + sb * hy, -sb * hx + cb * hy], -1)
+    z = CAMERA_UP + t_box * d[:, 2]
+    ld = jnp.stack([cb * d[:, 0] + sb * d[:, 1], -sb * d[:, 0] + cb * d[:, 1]], -1)
+    facing = -jnp.sign(jnp.where(axis == 0, ld[:, 0], ld[:, 1]))
+    normal = jnp.where(
+        (axis == 0)[:, None], jnp.stack([cb, sb, 0 * cb], -1), jnp.stack([-sb, cb, 0 * cb], -1)
+    )
+    normal = jnp.where((axis == 2)[:, None], jnp.array([0.0, 0.0, 1.0]), normal * facing[:, None])
+    lit = ambient + (1 - ambient) * jnp.maximum(normal @ sun, 0)
+    sky_d = _sky(w, d)
+    boxc = _box_colour(box, axis, local, z, sky_d) * light * lit[:, None]
+
+    hit_box = t_box < t_ground
+    t = jnp.minimum(t_box, t_ground)
+    colour = jnp.where(hit_box[:, None], boxc, ground)
+    haze = 1 - jnp.exp(-t / weather_lib.param(w, "haze_distance"))
+    colour = colour * (1 - haze[:, None]) + weather_lib.param(w, "haze") * haze[:, None]
+    colour = jnp.where((t >= _FAR)[:, None], sky_d, colour)
+    grey = colour.mean(-1, keepdims=True)
+    colour = colour + 0.3 * weather_lib.param(w, "clouds") * (grey - colour)
+
+    h, wd = OUT_H * supersample, OUT_W * supersample
+    colour = colour.reshape(h, wd, 3)
+    if supersample > 1:
+        colour = colour.reshape(OUT_H, supersample, OUT_W, supersample, 3).mean((1, 3))
+    colour = _rain(colour, weather_lib.param(w, "rain"), step)
+    return (jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8)
+
+
+def _rain(colour, rain, step):
+    """Falling streaks (6 rows long, moving 9 rows a step) and sensor noise, scaled by rain."""
+    r = jnp.arange(OUT_H)[:, None]
+    c = jnp.arange(OUT_W)[None, :]
+    streak = _hash(c, (r + 9 * step) // 6, 11) < 0.07 * rain
+    noise = (_hash(r, c, step + 101) - 0.5) * 0.08 * rain
+    return colour + (0.22 * streak + noise)[..., None]
+
+
+def ground_classes(world, town, cam_xy, cam_yaw, supersample=1):
+    """Ground class per pixel int32 [88 s, 200 s], -1 for sky: for checking the geometry."""
+    rays_car = jnp.asarray(camera_rays(supersample)).reshape(-1, 3)
+    c, s = jnp.cos(cam_yaw), jnp.sin(cam_yaw)
+    dx = rays_car[:, 0] * c - rays_car[:, 1] * s
+    dy = rays_car[:, 0] * s + rays_car[:, 1] * c
+    t = jnp.where(rays_car[:, 2] < -1e-6, CAMERA_UP / -rays_car[:, 2], _FAR)
+    tg = jnp.minimum(t, 5e3)
+    texel, _, _ = ground_lookup(world, town, cam_xy[0] + tg * dx, cam_xy[1] + tg * dy)
+    cls = jnp.where(t < _FAR, (texel & 15).astype(jnp.int32), -1)
+    return cls.reshape(OUT_H * supersample, OUT_W * supersample)

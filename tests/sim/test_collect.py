@@ -1,0 +1,53 @@
+"""The collector writes valid CoRL2017 files, resumably and deterministically."""
+
+import numpy as np
+
+from jaxdrive.data import corl2017
+from jaxdrive.sim import collect
+
+
+def test_collected_files_are_valid_and_resumable(tmp_path):
+    kw = dict(episodes=2, frames_per_file=12, files_per_episode=2, batch_size=2, progress=False)
+    written = collect.collect(tmp_path, **kw)
+    written = sorted(written)
+    assert [p.name for p in written] == [corl2017.file_name(k) for k in range(4)]
+    for p in written:
+        assert corl2017.validate_file(p).num_frames == 12
+    rgb, targets = corl2017.read_file(written[2])
+    c = corl2017.COLUMN
+    assert rgb.shape == (12, 88, 200, 3) and rgb.std() > 10
+    assert set(np.unique(targets[:, c["command"]])) <= {2.0, 3.0, 4.0, 5.0}
+    assert (targets[:, c["camera"]] == 1).all()
+    assert np.all(np.diff(targets[:, c["game_time"]]) == 100.0)  # 10 Hz, in ms
+    assert np.abs(targets[:, c["steer"]]).max() <= 1.0
+    # Noise rows carry the perturbation; the others none.
+    noise = targets[:, c["noise"]] > 0
+    assert (targets[~noise, c["steer_noise"]] == 0).all()
+
+    # Resume: nothing to do; a lost file comes back identical, the others untouched.
+    assert collect.collect(tmp_path, **kw) == []
+    mtime = written[0].stat().st_mtime_ns
+    written[3].unlink()
+    again = collect.collect(tmp_path, **kw)
+    assert [p.name for p in again] == [written[3].name]
+    assert written[0].stat().st_mtime_ns == mtime
+    rgb3, targets3 = corl2017.read_file(written[3])
+    fresh = collect.collect(tmp_path / "fresh", **kw)
+    rgb3b, targets3b = corl2017.read_file(fresh[3])
+    assert np.array_equal(rgb3, rgb3b) and np.array_equal(targets3, targets3b)
+
+
+def test_noise_keeps_about_its_share():
+    import jax
+
+    n = collect.noise_init(jax.random.key(3))
+
+    def body(n, _):
+        n, p, a = collect.noise_step(n, 0.2)
+        return n, (p, a)
+
+    _, (p, a) = jax.lax.scan(body, n, None, length=5000)
+    share = float(a.mean())
+    assert 0.12 < share < 0.3, share
+    assert float(abs(p).max()) <= 0.35
+    assert float(abs(np.diff(np.asarray(p))).max()) < 0.2  # smooth: temporally correlated
