@@ -23,9 +23,7 @@ import jax.numpy as jnp
 
 # ITU-R BT.601 luma and the YIQ basis, for saturation and hue changes.
 _LUMA = jnp.asarray([0.299, 0.587, 0.114])
-_RGB_TO_YIQ = jnp.asarray(
-    [[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]]
-)
+_RGB_TO_YIQ = jnp.asarray([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
 _YIQ_TO_RGB = jnp.linalg.inv(_RGB_TO_YIQ)
 
 

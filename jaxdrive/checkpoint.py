@@ -101,9 +101,7 @@ def restore(mngr, abstract_state, step=None):
     try:
         restored = mngr.restore(
             step,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(target), data=ocp.args.JsonRestore()
-            ),
+            args=ocp.args.Composite(state=ocp.args.StandardRestore(target), data=ocp.args.JsonRestore()),
         )
     except Exception as e:
         raise CheckpointError(

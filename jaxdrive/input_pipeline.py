@@ -208,9 +208,7 @@ def create_datasets(config, shard_index=0, shard_count=1):
         val_size = len(val_kept)
     if val_size:
         val_source = builder.as_data_source(split="validation")
-        val_batches = grain.MapDataset.source(val_kept).batch(
-            global_bs, drop_remainder=shard_count > 1
-        )
+        val_batches = grain.MapDataset.source(val_kept).batch(global_bs, drop_remainder=shard_count > 1)
         val_batches = val_batches.map(_ReadBatch(val_source, *rows))
 
         def validation():
@@ -219,4 +217,3 @@ def create_datasets(config, shard_index=0, shard_count=1):
     if val_size and len(val_batches) == 0:
         validation = None
     return Datasets(train, validation, len(kept), val_size, global_bs, builder)
-

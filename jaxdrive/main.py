@@ -5,9 +5,13 @@
   python -m jaxdrive.main --mode=eval --workdir=DIR [--checkpoint=STEP] [--suite=corl2017]
 """
 
-import jax
 from absl import app, flags, logging
 from ml_collections import config_flags
+
+from jaxdrive import runtime
+
+runtime.configure_cpu()  # XLA flags are read when the backend starts: before any JAX call
+import jax  # noqa: E402
 
 FLAGS = flags.FLAGS
 flags.DEFINE_enum("mode", "train", ["train", "eval"], "What to run.")
@@ -20,8 +24,12 @@ flags.DEFINE_list("weathers", [], "Eval: only these CARLA weather numbers (1, 3,
 flags.DEFINE_integer("episodes", None, "Eval: at most this many start/goal pairs per task, town and weather.")
 flags.DEFINE_integer("batch_episodes", 64, "Eval: episodes driven together in one batch.")
 flags.DEFINE_integer("gifs", 1, "Eval: episodes to record as GIFs with the attention overlay.")
-flags.DEFINE_bool("fallback", False, "Eval: use the newest checkpoint that restores if the latest is damaged.")
-config_flags.DEFINE_config_file("config", None, "Experiment config file (experiments/*.py).", lock_config=True)
+flags.DEFINE_bool(
+    "fallback", False, "Eval: use the newest checkpoint that restores if the latest is damaged."
+)
+config_flags.DEFINE_config_file(
+    "config", None, "Experiment config file (experiments/*.py).", lock_config=True
+)
 
 
 def main(argv):
@@ -46,10 +54,17 @@ def main(argv):
 
         step = int(FLAGS.checkpoint) if FLAGS.checkpoint else None
         evaluate.evaluate(
-            FLAGS.workdir, step=step, suite=FLAGS.suite, tasks=FLAGS.tasks, towns=FLAGS.towns,
-            weathers=[int(w) for w in FLAGS.weathers], episodes=FLAGS.episodes,
-            batch_episodes=FLAGS.batch_episodes, gifs=FLAGS.gifs, fallback=FLAGS.fallback,
-        )  # fmt: skip
+            FLAGS.workdir,
+            step=step,
+            suite=FLAGS.suite,
+            tasks=FLAGS.tasks,
+            towns=FLAGS.towns,
+            weathers=[int(w) for w in FLAGS.weathers],
+            episodes=FLAGS.episodes,
+            batch_episodes=FLAGS.batch_episodes,
+            gifs=FLAGS.gifs,
+            fallback=FLAGS.fallback,
+        )
 
 
 if __name__ == "__main__":

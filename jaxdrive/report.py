@@ -37,11 +37,11 @@ def _curves(sweep_dir, runs, path):
     for name, _, _ in runs:
         lines = (Path(sweep_dir) / name / "metrics.jsonl").read_text().splitlines()
         rows = [json.loads(x) for x in lines]
-        for ax, kind in zip(axes, ("train", "validation")):
+        for ax, kind in zip(axes, ("train", "validation"), strict=False):
             pts = [(r["step"], r["loss"]) for r in rows if r["kind"] == kind and "loss" in r]
             if pts:
-                ax.plot(*zip(*pts), marker="." if kind == "validation" else None, label=name)
-    for ax, title in zip(axes, ("training loss (MSE)", "validation loss (MSE)")):
+                ax.plot(*zip(*pts, strict=False), marker="." if kind == "validation" else None, label=name)
+    for ax, title in zip(axes, ("training loss (MSE)", "validation loss (MSE)"), strict=False):
         ax.set_title(title)
         ax.set_xlabel("step")
         ax.set_yscale("log")
@@ -53,8 +53,12 @@ def _curves(sweep_dir, runs, path):
 
 
 def _success_bars(runs, path):
-    cells = [(c, t) for c in paper.CONDITIONS for t in paper.TASKS
-             if any(t in r["conditions"].get(c, {}) for _, _, r in runs)]  # fmt: skip
+    cells = [
+        (c, t)
+        for c in paper.CONDITIONS
+        for t in paper.TASKS
+        if any(t in r["conditions"].get(c, {}) for _, _, r in runs)
+    ]
     fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(cells) + 2), 4))
     width = 0.8 / max(len(runs), 1)
     for i, (name, _, results) in enumerate(runs):
@@ -72,19 +76,29 @@ def _success_bars(runs, path):
 
 
 def _comparison_table(runs):
-    lines = ["| Condition | Task | " + " | ".join(n for n, _, _ in runs) + " | paper Ours (CARLA) | paper no Att. (CARLA) |",
-             "| --- | --- |" + " --- |" * (len(runs) + 2)]  # fmt: skip
+    lines = [
+        "| Condition | Task | "
+        + " | ".join(n for n, _, _ in runs)
+        + " | paper Ours (CARLA) | paper no Att. (CARLA) |",
+        "| --- | --- |" + " --- |" * (len(runs) + 2),
+    ]
     for c in paper.CONDITIONS:
         for t in paper.TASKS:
             vals = [r["conditions"].get(c, {}).get(t, {}).get("success") for _, _, r in runs]
             if all(v is None for v in vals):
                 continue
             cells = ["-" if v is None else f"{v:.0f}" for v in vals]
-            lines.append(f"| {paper.CONDITION_TITLES[c]} | {paper.TASK_TITLES[t]} | " + " | ".join(cells)
-                         + f" | {paper.TABLE_4['attention'][c][t]} | {paper.TABLE_4['no_attention'][c][t]} |")  # fmt: skip
+            lines.append(
+                f"| {paper.CONDITION_TITLES[c]} | {paper.TASK_TITLES[t]} | "
+                + " | ".join(cells)
+                + f" | {paper.TABLE_4['attention'][c][t]} | {paper.TABLE_4['no_attention'][c][t]} |"
+            )
     avg = ["-" if r["average_success"] is None else f"{r['average_success']:.0f}" for _, _, r in runs]
-    lines.append("| **Average** | all | " + " | ".join(avg)
-                 + f" | {paper.TABLE_3_AVERAGE['attention']} | {paper.TABLE_3_AVERAGE['no_attention']} |")  # fmt: skip
+    lines.append(
+        "| **Average** | all | "
+        + " | ".join(avg)
+        + f" | {paper.TABLE_3_AVERAGE['attention']} | {paper.TABLE_3_AVERAGE['no_attention']} |"
+    )
     return "\n".join(lines)
 
 
@@ -96,25 +110,40 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
     runs = finished_runs(sweep_dir, suite)
     lines = [f"# Sweep `{sweep}`: {len(runs)} finished run(s), suite `{suite}`", ""]
     if not runs:
-        lines.append("No run has closed-loop results yet: run `make sweep SWEEP=%s` first." % sweep)
+        lines.append(f"No run has closed-loop results yet: run `make sweep SWEEP={sweep}` first.")
         (out / "report.md").write_text("\n".join(lines) + "\n")
         return out / "report.md"
-    lines += ["Success rates (%) in jaxdrive towns; the paper's columns are its CARLA numbers "
-              "(Cultrera et al. 2020), for reference only.", "", "| Run | experiment | trained steps | "
-              "average success % | device |", "| --- | --- | --- | --- | --- |"]  # fmt: skip
+    lines += [
+        "Success rates (%) in jaxdrive towns; the paper's columns are its CARLA numbers "
+        "(Cultrera et al. 2020), for reference only.",
+        "",
+        "| Run | experiment | trained steps | average success % | device |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for name, record, results in runs:
         avg = results["average_success"]
-        lines.append(f"| {name} | {record['experiment']} | {record.get('trained_step')} | "
-                     f"{'-' if avg is None else f'{avg:.0f}'} | {results.get('device', '-')} |")  # fmt: skip
+        lines.append(
+            f"| {name} | {record['experiment']} | {record.get('trained_step')} | "
+            f"{'-' if avg is None else f'{avg:.0f}'} | {results.get('device', '-')} |"
+        )
     lines += ["", "## Success by task and condition (paper Table 4 layout)", "", _comparison_table(runs), ""]
     if sweep == "ablation":
         summaries = {name: results for name, _, results in runs}
         lines += ["## Ablation (paper layout)", "", metrics.ablation_markdown(summaries), ""]
     _curves(sweep_dir, runs, out / "curves.png")
     _success_bars(runs, out / "success.png")
-    lines += ["## Training curves", "", "![curves](curves.png)", "",
-              "## Success by task and condition", "", "![success](success.png)", "",
-              "## Attention (paper Figure 5 style: follow, left, right, straight)", ""]  # fmt: skip
+    lines += [
+        "## Training curves",
+        "",
+        "![curves](curves.png)",
+        "",
+        "## Success by task and condition",
+        "",
+        "![success](success.png)",
+        "",
+        "## Attention (paper Figure 5 style: follow, left, right, straight)",
+        "",
+    ]
     for name, _, _ in runs:
         figure = sweep_dir / name / "eval" / suite / "explanations" / "figure5.png"
         if figure.exists():

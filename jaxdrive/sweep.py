@@ -30,8 +30,9 @@ def load_sweep(name):
     try:
         module = importlib.import_module(f"experiments.sweeps.{name}")
     except ModuleNotFoundError as e:
-        available = sorted(p.stem for p in Path(__file__).parents[1].glob("experiments/sweeps/*.py")
-                           if p.stem != "__init__")  # fmt: skip
+        available = sorted(
+            p.stem for p in Path(__file__).parents[1].glob("experiments/sweeps/*.py") if p.stem != "__init__"
+        )
         raise ValueError(f"unknown sweep {name!r}; available sweeps: {available}") from e
     runs = []
 
@@ -104,8 +105,12 @@ def run_sweep(sweep, root="workdirs/sweeps", overrides=None, eval_kwargs=None, s
         config = apply_overrides(load_experiment(run.experiment), {**run.overrides, **(overrides or {})})
         record_path = workdir / RUN_FILE
         record = json.loads(record_path.read_text()) if record_path.exists() else {}
-        record.update(name=run.name, experiment=run.experiment, sweep=sweep,
-                      overrides={**run.overrides, **(overrides or {})})  # fmt: skip
+        record.update(
+            name=run.name,
+            experiment=run.experiment,
+            sweep=sweep,
+            overrides={**run.overrides, **(overrides or {})},
+        )
         if record.get("trained_step") is None:
             print(f"[{sweep}/{run.name}] training ({run.experiment})", flush=True)
             state = train.train_and_evaluate(config, workdir)
@@ -132,8 +137,13 @@ def main(argv):
 
     f = flags.FLAGS
     index, count = (int(v) for v in f.shard.split("/"))
-    eval_kwargs = {"suite": f.suite, "tasks": f.tasks, "towns": f.towns,
-                   "weathers": [int(w) for w in f.weathers], "episodes": f.episodes}  # fmt: skip
+    eval_kwargs = {
+        "suite": f.suite,
+        "tasks": f.tasks,
+        "towns": f.towns,
+        "weathers": [int(w) for w in f.weathers],
+        "episodes": f.episodes,
+    }
     run_sweep(f.sweep, f.root, parse_assignments(f.set), eval_kwargs, (index, count))
     from jaxdrive import report
 
@@ -143,6 +153,10 @@ def main(argv):
 
 if __name__ == "__main__":
     from absl import app, flags
+
+    from jaxdrive import runtime
+
+    runtime.configure_cpu()
 
     flags.DEFINE_string("sweep", None, "Sweep module in experiments/sweeps/.", required=True)
     flags.DEFINE_string("root", "workdirs/sweeps", "Where the runs' work directories go.")

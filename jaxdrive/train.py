@@ -219,8 +219,14 @@ def train_and_evaluate(config, workdir):
 
     step = int(state.step)
     skipped = consecutive = 0
-    bar = tqdm(total=total_steps, initial=step, desc="train", unit="step", dynamic_ncols=True,
-               disable=not main_process)  # fmt: skip
+    bar = tqdm(
+        total=total_steps,
+        initial=step,
+        desc="train",
+        unit="step",
+        dynamic_ncols=True,
+        disable=not main_process,
+    )
     window, window_start = [], time.perf_counter()
     try:
         with _Preemption() as preemption:
@@ -233,8 +239,7 @@ def train_and_evaluate(config, workdir):
                     # The step left the state as it was: checkpoint it before stopping.
                     skipped += 1
                     consecutive += 1
-                    _on_nonfinite(config, workdir, step, batch, metrics, consecutive,
-                                  lambda: save(step))  # fmt: skip
+                    _on_nonfinite(config, workdir, step, batch, metrics, consecutive, save)
                     continue
                 consecutive = 0
                 step += 1
@@ -242,9 +247,13 @@ def train_and_evaluate(config, workdir):
                 window.append(float(metrics["loss"]))
                 if step % config.log_every_steps == 0 or step == total_steps:
                     rate = len(window) / max(time.perf_counter() - window_start, 1e-9)
-                    values = {"loss": float(np.mean(window)), "grad_norm": float(metrics["grad_norm"]),
-                              "steps_per_s": rate, "images_per_s": rate * config.batch_size,
-                              "skipped_batches": skipped}  # fmt: skip
+                    values = {
+                        "loss": float(np.mean(window)),
+                        "grad_norm": float(metrics["grad_norm"]),
+                        "steps_per_s": rate,
+                        "images_per_s": rate * config.batch_size,
+                        "skipped_batches": skipped,
+                    }
                     log.write("train", step, values)
                     bar.set_postfix(loss=f"{values['loss']:.4f}", img_s=f"{values['images_per_s']:.1f}")
                     window, window_start = [], time.perf_counter()
@@ -270,7 +279,7 @@ def _on_nonfinite(config, workdir, step, batch, metrics, consecutive, save):
     path = _write_bad_batch(workdir, step, batch)
     files = sorted(set(np.asarray(batch["file"]).tolist()))
     if not config.get("skip_nonfinite_batches", False):
-        save()
+        save(step)
         raise NonFiniteError(
             f"step {step}: non-finite loss {metrics['loss']} or gradient norm "
             f"{metrics['grad_norm']} on a batch from {files}; parameters of the last "
@@ -278,7 +287,7 @@ def _on_nonfinite(config, workdir, step, batch, metrics, consecutive, save):
             f"is saved to {path}. Set skip_nonfinite_batches=True to skip such batches."
         )
     if consecutive > MAX_CONSECUTIVE_SKIPS:
-        save()
+        save(step)
         raise NonFiniteError(
             f"step {step}: {consecutive} non-finite batches in a row (last from {files}); "
             "the parameters are not recovering, training stopped"

@@ -2,6 +2,10 @@
 
 import pytest
 
+from jaxdrive import runtime
+
+runtime.configure_cpu()  # the XLA flags `make train` uses, before JAX starts
+
 from experiments import smoke
 from jaxdrive.data import synthetic
 

@@ -13,7 +13,9 @@ import numpy as np
 
 
 def main(out_dir, data_dir, steps, batch):
-    from jaxdrive import parallel
+    from jaxdrive import parallel, runtime
+
+    runtime.configure_cpu()
 
     parallel.initialize_distributed()
     from experiments import smoke
@@ -31,13 +33,13 @@ def main(out_dir, data_dir, steps, batch):
     workdir = Path(out_dir) / "run"
     state = train.train_and_evaluate(config, workdir)
     # Parameters are replicated: this process's copy is the whole array.
-    params = {f"p{i}": np.asarray(leaf.addressable_data(0))
-              for i, leaf in enumerate(jax.tree.leaves(state.params))}  # fmt: skip
+    params = {
+        f"p{i}": np.asarray(leaf.addressable_data(0)) for i, leaf in enumerate(jax.tree.leaves(state.params))
+    }
     rank = jax.process_index()
     np.savez(Path(out_dir) / f"params_{rank}.npz", **params)
     if rank == 0:
-        losses = [json.loads(line)["loss"] for line in open(workdir / "metrics.jsonl")
-                  if '"train"' in line]  # fmt: skip
+        losses = [json.loads(line)["loss"] for line in open(workdir / "metrics.jsonl") if '"train"' in line]
         (Path(out_dir) / "losses.json").write_text(json.dumps(losses))
     print("devices", jax.device_count(), "processes", jax.process_count())
 

@@ -2,7 +2,6 @@
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import jax
@@ -36,8 +35,13 @@ def test_suite_sizes():
     assert sum(g.episodes for g in suites.get_suite("corl2017")) == 1200
     assert sum(g.episodes for g in suites.get_suite("ablation")) == 300
     assert {g.town for g in suites.get_suite("ablation")} == {"town1"}
-    assert sum(g.episodes for g in suites.get_suite("corl2017", tasks=["straight"], towns=["town1"],
-                                                    weathers=[1, 3, 6, 8])) == 100  # fmt: skip
+    assert (
+        sum(
+            g.episodes
+            for g in suites.get_suite("corl2017", tasks=["straight"], towns=["town1"], weathers=[1, 3, 6, 8])
+        )
+        == 100
+    )
 
 
 def test_unknown_suite_and_filters_are_clear_errors():
@@ -99,15 +103,23 @@ def test_conditions_and_merge():
 @pytest.mark.slow
 def test_make_eval_on_the_smoke_checkpoint_writes_all_results(tmp_path):
     workdir = tmp_path / "smoke"
-    run = subprocess.run(["make", "train", "EXPERIMENT=smoke", f"WORKDIR={workdir}"],
-                         capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+    run = subprocess.run(
+        ["make", "train", "EXPERIMENT=smoke", f"WORKDIR={workdir}"], capture_output=True, text=True, cwd=ROOT
+    )
     assert run.returncode == 0, run.stderr[-3000:]
-    run = subprocess.run(["make", "eval", f"WORKDIR={workdir}", "SUITE=smoke"],
-                         capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+    run = subprocess.run(
+        ["make", "eval", f"WORKDIR={workdir}", "SUITE=smoke"], capture_output=True, text=True, cwd=ROOT
+    )
     assert run.returncode == 0, run.stderr[-3000:]
     out = workdir / "eval" / "smoke"
-    for name in ("results.json", "results.csv", "results.md", "offline.json",
-                 "explanations/figure5.png", "explanations/figure5.npz"):  # fmt: skip
+    for name in (
+        "results.json",
+        "results.csv",
+        "results.md",
+        "offline.json",
+        "explanations/figure5.png",
+        "explanations/figure5.npz",
+    ):
         assert (out / name).exists(), name
     results = json.loads((out / "results.json").read_text())
     assert len(results["episodes"]) == 4 and results["step"] == 12

@@ -37,8 +37,12 @@ def test_output_shapes_per_variant(smoke_config, variant):
 
 def test_paper_resolution_shapes(smoke_config):
     apply_fn, params = _model(smoke_config, image_hw=(264, 600))
-    out = jax.eval_shape(apply_fn.raw, params, jax.ShapeDtypeStruct((2, 264, 600, 3), jnp.float32),
-                         jax.ShapeDtypeStruct((2,), jnp.int32))  # fmt: skip
+    out = jax.eval_shape(
+        apply_fn.raw,
+        params,
+        jax.ShapeDtypeStruct((2, 264, 600, 3), jnp.float32),
+        jax.ShapeDtypeStruct((2,), jnp.int32),
+    )
     assert out["steer"].shape == (2,) and out["attention"].shape == (2, 48)
     r_features = params["attention"]["w"].shape
     assert r_features == (4, 48 * 1024, 48)  # r = concat of 48 x (4 x 4 x 64)
@@ -85,6 +89,7 @@ def test_backbone_gets_gradient_from_every_sample(smoke_config):
     apply_fn, params = _model(smoke_config)
     images = _images(4)
     for i, code in enumerate([2, 3, 4, 5]):
+
         def per_sample_loss(p, i=i):
             return apply_fn.raw(p, images, ALL_COMMANDS[:4])["steer"][i]
 
@@ -95,7 +100,9 @@ def test_backbone_gets_gradient_from_every_sample(smoke_config):
 
 def test_unknown_command_is_a_clear_error(smoke_config):
     apply_fn, params = _model(smoke_config)
-    with pytest.raises(commands_lib.UnknownCommandError, match=r"unknown high-level command code\(s\) \[7.0\]"):
+    with pytest.raises(
+        commands_lib.UnknownCommandError, match=r"unknown high-level command code\(s\) \[7.0\]"
+    ):
         apply_fn(params, _images(2), jnp.array([2, 7]))
 
 

@@ -18,8 +18,11 @@ def _run(out_dir, data_dir, steps, batch, env_extra, check=True):
     env = {**os.environ, "PYTHONPATH": str(ROOT), **env_extra}
     result = subprocess.run(
         [sys.executable, str(WORKER), str(out_dir), str(data_dir), str(steps), str(batch)],
-        capture_output=True, text=True, env=env, cwd=ROOT,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
     if check:
         assert result.returncode == 0, result.stderr[-4000:]
     return result
@@ -45,8 +48,14 @@ def test_8_devices_match_1_device(corl2017_folder, tmp_path):
 
 
 def test_batch_that_does_not_divide_is_a_clear_error(corl2017_folder, tmp_path):
-    result = _run(tmp_path, corl2017_folder, 2, 12,
-                  {"XLA_FLAGS": "--xla_force_host_platform_device_count=8"}, check=False)  # fmt: skip
+    result = _run(
+        tmp_path,
+        corl2017_folder,
+        2,
+        12,
+        {"XLA_FLAGS": "--xla_force_host_platform_device_count=8"},
+        check=False,
+    )
     assert result.returncode != 0
     assert "config.batch_size=12 does not divide over 8 devices" in result.stderr
 
@@ -60,15 +69,24 @@ def _free_port():
 @pytest.mark.slow
 def test_two_processes_agree_and_one_checkpoint_restores(corl2017_folder, tmp_path):
     port = _free_port()
-    env = {"JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}", "JAX_NUM_PROCESSES": "2",
-           "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=1"}  # fmt: skip
+    env = {
+        "JAX_COORDINATOR_ADDRESS": f"127.0.0.1:{port}",
+        "JAX_NUM_PROCESSES": "2",
+        "JAX_PLATFORMS": "cpu",
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
+    }
     procs = []
     for rank in range(2):
-        procs.append(subprocess.Popen(
-            [sys.executable, str(WORKER), str(tmp_path), str(corl2017_folder), "4", "8"],
-            env={**os.environ, "PYTHONPATH": str(ROOT), **env, "JAX_PROCESS_ID": str(rank)},
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-        ))  # fmt: skip
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, str(WORKER), str(tmp_path), str(corl2017_folder), "4", "8"],
+                env={**os.environ, "PYTHONPATH": str(ROOT), **env, "JAX_PROCESS_ID": str(rank)},
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                cwd=ROOT,
+            )
+        )
     for p in procs:
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err[-4000:]
@@ -100,17 +118,19 @@ def test_sharded_evaluation_matches_unsharded():
     from jaxdrive.evaluation import closed_loop, suites
 
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=3"}
-    result = subprocess.run([sys.executable, "-c", SHARDED_EVAL], capture_output=True, text=True,
-                            env=env, cwd=ROOT)  # fmt: skip
+    result = subprocess.run(
+        [sys.executable, "-c", SHARDED_EVAL], capture_output=True, text=True, env=env, cwd=ROOT
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     sharded = json.loads(result.stdout.strip().splitlines()[-1])
     assert sharded["devices"] == 3  # 4 episodes: padded to 6 and cut back
     scenarios, ids = closed_loop.build_scenarios(suites.get_suite("smoke"))
-    states, _, _ = closed_loop.drive(closed_loop.expert_policy(), None, scenarios,
-                                     closed_loop.episode_keys(ids), shard=False)  # fmt: skip
+    states, _, _ = closed_loop.drive(
+        closed_loop.expert_policy(), None, scenarios, closed_loop.episode_keys(ids), shard=False
+    )
     plain = closed_loop.episode_results(states, ids)
     assert len(sharded["episodes"]) == len(plain) == 4
-    for a, b in zip(sharded["episodes"], plain):
+    for a, b in zip(sharded["episodes"], plain, strict=False):
         assert a.keys() == b.keys()
         for k in a:
             if isinstance(b[k], float):

@@ -23,12 +23,20 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _train_cmd(workdir, data_dir, steps, every, extra=()):
     return [
-        sys.executable, "-m", "jaxdrive.main", "--mode=train", "--config=experiments/smoke.py",
-        f"--workdir={workdir}", "--config.data.source=corl2017",
-        f"--config.data.corl2017_dir={data_dir}", f"--config.data.data_dir={workdir}_tfds",
-        f"--config.num_train_steps={steps}", f"--config.checkpoint_every_steps={every}",
-        "--config.eval_every_steps=1000", *extra,
-    ]  # fmt: skip
+        sys.executable,
+        "-m",
+        "jaxdrive.main",
+        "--mode=train",
+        "--config=experiments/smoke.py",
+        f"--workdir={workdir}",
+        "--config.data.source=corl2017",
+        f"--config.data.corl2017_dir={data_dir}",
+        f"--config.data.data_dir={workdir}_tfds",
+        f"--config.num_train_steps={steps}",
+        f"--config.checkpoint_every_steps={every}",
+        "--config.eval_every_steps=1000",
+        *extra,
+    ]
 
 
 def _final_params(workdir):
@@ -48,23 +56,30 @@ def _wait_for(predicate, proc, timeout=300):
 def test_sigkill_and_resume_is_bitwise_identical(corl2017_folder, tmp_path):
     steps, every = 16, 4
     straight = tmp_path / "straight"
-    subprocess.run(_train_cmd(straight, corl2017_folder, steps, every), check=True, cwd=ROOT,
-                   capture_output=True)  # fmt: skip
+    subprocess.run(
+        _train_cmd(straight, corl2017_folder, steps, every), check=True, cwd=ROOT, capture_output=True
+    )
     killed = tmp_path / "killed"
     kill_after = random.Random(0).choice([4, 8])  # a checkpoint that must exist before the kill
-    with subprocess.Popen(_train_cmd(killed, corl2017_folder, steps, every), cwd=ROOT,
-                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) as proc:  # fmt: skip
+    with subprocess.Popen(
+        _train_cmd(killed, corl2017_folder, steps, every),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    ) as proc:
         _wait_for(lambda: (killed / "checkpoints" / str(kill_after)).is_dir(), proc)
         time.sleep(random.Random(1).uniform(0.0, 1.0))
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     mngr = ckpt.manager(killed, read_only=True)
     assert mngr.latest_step() < steps, "the run finished before the kill; nothing was tested"
-    subprocess.run(_train_cmd(killed, corl2017_folder, steps, every), check=True, cwd=ROOT,
-                   capture_output=True)  # fmt: skip
+    subprocess.run(
+        _train_cmd(killed, corl2017_folder, steps, every), check=True, cwd=ROOT, capture_output=True
+    )
     (s1, p1), (s2, p2) = _final_params(straight), _final_params(killed)
     assert s1 == s2 == steps
-    for a, b in zip(p1, p2):
+    for a, b in zip(p1, p2, strict=False):
         np.testing.assert_array_equal(a, b)
 
 
@@ -73,8 +88,9 @@ def test_sigterm_checkpoints_before_exit(corl2017_folder, tmp_path):
     workdir = tmp_path / "run"
     metrics = workdir / "metrics.jsonl"
     cmd = _train_cmd(workdir, corl2017_folder, 100_000, 100_000, ["--config.log_every_steps=1"])
-    with subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                          text=True) as proc:  # fmt: skip
+    with subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    ) as proc:
         _wait_for(lambda: metrics.exists() and metrics.read_text().count("\n") >= 3, proc)
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=300) == 0, proc.stderr.read()[-3000:]
@@ -95,8 +111,13 @@ for step in range(1, 1000):
 
 
 def test_kill_during_save_leaves_previous_checkpoint(tmp_path):
-    with subprocess.Popen([sys.executable, "-c", SAVE_LOOP, str(tmp_path)], cwd=ROOT,
-                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True) as proc:  # fmt: skip
+    with subprocess.Popen(
+        [sys.executable, "-c", SAVE_LOOP, str(tmp_path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    ) as proc:
         for line in proc.stdout:
             if line.startswith("saving 3"):
                 break
@@ -239,8 +260,13 @@ def test_killed_tfds_build_resumes_to_identical_shards(tmp_path):
     synthetic.write_dataset(src, num_files=8, frames_per_file=100, seed=5)
 
     def build(data_dir, kill_when=None):
-        with subprocess.Popen([sys.executable, "-c", BUILD_SCRIPT, str(src), str(data_dir)], cwd=ROOT,
-                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True) as proc:  # fmt: skip
+        with subprocess.Popen(
+            [sys.executable, "-c", BUILD_SCRIPT, str(src), str(data_dir)],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        ) as proc:
             if kill_when is not None:
                 _wait_for(kill_when, proc)
                 proc.send_signal(signal.SIGKILL)

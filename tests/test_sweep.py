@@ -8,9 +8,14 @@ from jaxdrive import report, sweep
 def test_sweeps_list_the_papers_comparisons():
     assert [r.name for r in sweep.load_sweep("paper_tables")] == ["attention", "no_attention"]
     ablation = {r.name: r.experiment for r in sweep.load_sweep("ablation")}
-    assert ablation == {"all": "paper", "no_big_h": "no_big_h", "no_big_v": "no_big_v",
-                        "no_medium": "no_medium", "no_small": "no_small",
-                        "independent_rois": "independent_rois"}  # fmt: skip
+    assert ablation == {
+        "all": "paper",
+        "no_big_h": "no_big_h",
+        "no_big_v": "no_big_v",
+        "no_medium": "no_medium",
+        "no_small": "no_small",
+        "independent_rois": "independent_rois",
+    }
     assert len(sweep.load_sweep("lr_batch")) == 9
 
 

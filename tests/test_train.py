@@ -86,15 +86,20 @@ def test_checkpoint_round_trip_in_a_fresh_process(smoke_config, corl2017_folder,
     apply_fn, _, _ = train.create_train_state(smoke_config, jax.random.PRNGKey(0))
     images = jax.random.uniform(jax.random.PRNGKey(5), (3, 88, 200, 3))
     commands = np.array([2, 3, 5], np.int32)
-    ref = {"images": np.asarray(images), "commands": commands,
-           "steer": np.asarray(apply_fn(state.params, images, commands)["steer"])}  # fmt: skip
+    ref = {
+        "images": np.asarray(images),
+        "commands": commands,
+        "steer": np.asarray(apply_fn(state.params, images, commands)["steer"]),
+    }
     for i, leaf in enumerate(jax.tree.leaves(state.params)):
         ref[f"p{i}"] = np.asarray(leaf)
     np.savez(tmp_path / "ref.npz", **ref)
     result = subprocess.run(
         [sys.executable, "-c", RESTORE_SCRIPT, str(tmp_path / "run"), str(tmp_path / "ref.npz")],
-        capture_output=True, text=True, cwd=ROOT,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     assert "restored 4" in result.stdout
 
@@ -118,15 +123,17 @@ def _cli(*args, cwd=ROOT):
 
 
 def test_unknown_config_key_is_a_clear_error(tmp_path):
-    result = _cli("--mode=train", "--config=experiments/smoke.py", f"--workdir={tmp_path}",
-                  "--config.bacth_size=3")  # fmt: skip
+    result = _cli(
+        "--mode=train", "--config=experiments/smoke.py", f"--workdir={tmp_path}", "--config.bacth_size=3"
+    )
     assert result.returncode != 0
     assert "bacth_size" in result.stderr and "batch_size" in result.stderr
 
 
 def test_wrong_config_type_is_a_clear_error(tmp_path):
-    result = _cli("--mode=train", "--config=experiments/smoke.py", f"--workdir={tmp_path}",
-                  "--config.batch_size=many")  # fmt: skip
+    result = _cli(
+        "--mode=train", "--config=experiments/smoke.py", f"--workdir={tmp_path}", "--config.batch_size=many"
+    )
     assert result.returncode != 0 and "batch_size" in result.stderr
 
 
@@ -134,8 +141,10 @@ def test_wrong_config_type_is_a_clear_error(tmp_path):
 def test_make_train_smoke_end_to_end(tmp_path):
     result = subprocess.run(
         ["make", "train", "EXPERIMENT=smoke", f"WORKDIR={tmp_path / 'smoke'}"],
-        capture_output=True, text=True, cwd=ROOT,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     mngr = ckpt.manager(tmp_path / "smoke", read_only=True)
     assert mngr.latest_step() == 12

@@ -12,6 +12,12 @@ from data_pipelines.corl2017.corl2017_dataset_builder import (
 )
 
 __all__ = [
-    "BadFilesError", "Builder", "Corl2017Config", "dataset_dir", "load_example_index", "prepare",
-    "source_config", "split_files",
-]  # fmt: skip
+    "BadFilesError",
+    "Builder",
+    "Corl2017Config",
+    "dataset_dir",
+    "load_example_index",
+    "prepare",
+    "source_config",
+    "split_files",
+]

@@ -54,13 +54,14 @@ def main(argv):
     report = out / builder_lib.SKIPPED_REPORT
     if report.exists():
         r = json.loads(report.read_text())
-        print(f"skipped {r['skipped_files']} bad file(s), {r['skipped_frames']} frames; "
-              f"see {report}")
+        print(f"skipped {r['skipped_files']} bad file(s), {r['skipped_frames']} frames; see {report}")
         for f in r["files"]:
             print(f"  {f['file']}: field '{f['field']}': {f['problem']}")
     print(f"dataset: {out}")
-    print(f"read with: tfds.data_source('corl2017/{builder.builder_config.name}', "
-          f"data_dir='{_DATA_DIR.value}', split='train') after `import data_pipelines.corl2017`")
+    print(
+        f"read with: tfds.data_source('corl2017/{builder.builder_config.name}', "
+        f"data_dir='{_DATA_DIR.value}', split='train') after `import data_pipelines.corl2017`"
+    )
 
 
 if __name__ == "__main__":

@@ -152,8 +152,10 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                     # Raw bytes (array_record compresses them), not TFDS's default
                     # int64 list: about 5x faster to write, 1.7x to read.
                     "frame": tfds.features.Tensor(
-                        shape=corl2017.FRAME_SHAPE, dtype=np.uint8,
-                        encoding=tfds.features.Encoding.BYTES, doc="camera frame (H, W, RGB)",
+                        shape=corl2017.FRAME_SHAPE,
+                        dtype=np.uint8,
+                        encoding=tfds.features.Encoding.BYTES,
+                        doc="camera frame (H, W, RGB)",
                     ),
                     "steer": scalar(np.float32, "expert steering in [-1, 1] (column 0)"),
                     "gas": scalar(np.float32, "throttle in [0, 1] (column 1)"),
@@ -164,7 +166,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                     "camera": scalar(np.float32, "camera id (column 26)"),
                     "camera_angle": scalar(np.float32, "camera angle (column 27)"),
                     "targets": tfds.features.Tensor(
-                        shape=(corl2017.NUM_TARGETS,), dtype=np.float32,
+                        shape=(corl2017.NUM_TARGETS,),
+                        dtype=np.float32,
                         doc="the whole targets row, columns as corl2017.TARGET_COLUMNS",
                     ),
                     "file": tfds.features.Text(doc="source file name, e.g. data_00042.h5"),
@@ -200,11 +203,14 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         manifest = {
             "source_dir": os.path.realpath(source),
             "splits": {
-                name: [{"file": Path(f).name, "size": Path(f).stat().st_size,
-                        "frames": good[str(f)]} for f in files if str(f) in good]
+                name: [
+                    {"file": Path(f).name, "size": Path(f).stat().st_size, "frames": good[str(f)]}
+                    for f in files
+                    if str(f) in good
+                ]
                 for name, files in splits.items()
             },
-        }  # fmt: skip
+        }
         (out / SOURCE_MANIFEST).write_text(json.dumps(manifest, indent=1))
         _write_example_index(out / EXAMPLE_INDEX, splits, good)
         if bad:
@@ -212,7 +218,9 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             (out / SKIPPED_REPORT).write_text(json.dumps(report, indent=1))
             logging.warning(
                 "skip_bad_files: left out %d bad file(s) (%d frames): %s",
-                len(bad), report["skipped_frames"], ", ".join(Path(p).name for p in bad),
+                len(bad),
+                report["skipped_frames"],
+                ", ".join(Path(p).name for p in bad),
             )
         return {
             name: self._generate_examples([f for f in files if str(f) in good])
@@ -226,20 +234,23 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             name = Path(path).name
             for i in range(len(rgb)):
                 t = targets[i]
-                yield f"{name}:{i:04d}", {
-                    "frame": rgb[i],
-                    "steer": t[COL["steer"]],
-                    "gas": t[COL["gas"]],
-                    "brake": t[COL["brake"]],
-                    "speed": t[COL["speed"]],
-                    "command": np.int32(t[COL["command"]]),
-                    "noise": bool(t[COL["noise"]] != 0),
-                    "camera": t[COL["camera"]],
-                    "camera_angle": t[COL["camera_angle"]],
-                    "targets": t,
-                    "file": name,
-                    "frame_index": np.int32(i),
-                }
+                yield (
+                    f"{name}:{i:04d}",
+                    {
+                        "frame": rgb[i],
+                        "steer": t[COL["steer"]],
+                        "gas": t[COL["gas"]],
+                        "brake": t[COL["brake"]],
+                        "speed": t[COL["speed"]],
+                        "command": np.int32(t[COL["command"]]),
+                        "noise": bool(t[COL["noise"]] != 0),
+                        "camera": t[COL["camera"]],
+                        "camera_angle": t[COL["camera_angle"]],
+                        "targets": t,
+                        "file": name,
+                        "frame_index": np.int32(i),
+                    },
+                )
 
 
 def _write_example_index(path, splits, good):
@@ -302,8 +313,7 @@ def skipped_report(bad):
         {"file": str(p), "field": e.field, "problem": e.problem, "frames": _frames_in(p)}
         for p, e in bad.items()
     ]
-    return {"skipped_files": len(files), "skipped_frames": sum(f["frames"] for f in files),
-            "files": files}  # fmt: skip
+    return {"skipped_files": len(files), "skipped_frames": sum(f["frames"] for f in files), "files": files}
 
 
 def dataset_dir(manual_dir, data_dir, validation_fraction=0.1):
@@ -321,9 +331,11 @@ def prepare(manual_dir, data_dir, validation_fraction=0.1, skip_bad_files=False,
     split_files(manual_dir, validation_fraction)  # a clear error for a missing or empty folder
     config = source_config(manual_dir, validation_fraction)
     builder = Builder(
-        config=config, data_dir=os.fspath(data_dir), file_format="array_record",
+        config=config,
+        data_dir=os.fspath(data_dir),
+        file_format="array_record",
         skip_bad_files=skip_bad_files,
-    )  # fmt: skip
+    )
     built = (Path(builder.data_dir) / "dataset_info.json").exists()
     if built and not overwrite:
         _check_source_unchanged(builder, manual_dir, validation_fraction)
@@ -333,9 +345,7 @@ def prepare(manual_dir, data_dir, validation_fraction=0.1, skip_bad_files=False,
     if overwrite:
         mode = tfds.download.GenerateMode.REUSE_CACHE_IF_EXISTS
     builder.download_and_prepare(
-        download_config=tfds.download.DownloadConfig(
-            manual_dir=os.fspath(manual_dir), download_mode=mode
-        ),
+        download_config=tfds.download.DownloadConfig(manual_dir=os.fspath(manual_dir), download_mode=mode),
     )
     return builder
 
@@ -346,8 +356,11 @@ def _check_source_unchanged(builder, manual_dir, validation_fraction):
         return
     recorded = json.loads(path.read_text())["splits"]
     skipped = Path(builder.data_dir) / SKIPPED_REPORT
-    skipped = {Path(f["file"]).name for f in json.loads(skipped.read_text())["files"]} if (
-        skipped.exists()) else set()  # fmt: skip
+    skipped = (
+        {Path(f["file"]).name for f in json.loads(skipped.read_text())["files"]}
+        if (skipped.exists())
+        else set()
+    )
     train, val = split_files(manual_dir, validation_fraction)
     now = {
         name: [(Path(f).name, Path(f).stat().st_size) for f in files if Path(f).name not in skipped]

@@ -1,6 +1,6 @@
 """Writes dummy_data/ (tiny synthetic SeqTrain/ and SeqVal/) for the builder's test.
 
-    python -m data_pipelines.corl2017.make_dummy_data
+python -m data_pipelines.corl2017.make_dummy_data
 """
 
 from pathlib import Path
@@ -14,8 +14,9 @@ LAYOUT = (("SeqTrain", 2, 2, 0), ("SeqVal", 1, 2, 1))
 
 def main():
     for folder, files, frames, seed in LAYOUT:
-        synthetic.write_dataset(DUMMY_DATA / folder, files, frames, seed=seed,
-                                first_index=0 if folder == "SeqTrain" else 100)  # fmt: skip
+        synthetic.write_dataset(
+            DUMMY_DATA / folder, files, frames, seed=seed, first_index=0 if folder == "SeqTrain" else 100
+        )
 
 
 if __name__ == "__main__":

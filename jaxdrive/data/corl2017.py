@@ -21,16 +21,35 @@ FRAMES_PER_FILE = 200
 FILE_GLOB = "data_*.h5"
 
 TARGET_COLUMNS = (
-    "steer", "gas", "brake", "hand_brake", "reverse",
-    "steer_noise", "gas_noise", "brake_noise",
-    "position_x", "position_y", "speed",
-    "collision_other", "collision_pedestrians", "collision_cars",
-    "opposite_lane", "sidewalk",
-    "acceleration_x", "acceleration_y", "acceleration_z",
-    "platform_time", "game_time",
-    "orientation_x", "orientation_y", "orientation_z",
-    "command", "noise", "camera", "camera_angle",
-)  # fmt: skip
+    "steer",
+    "gas",
+    "brake",
+    "hand_brake",
+    "reverse",
+    "steer_noise",
+    "gas_noise",
+    "brake_noise",
+    "position_x",
+    "position_y",
+    "speed",
+    "collision_other",
+    "collision_pedestrians",
+    "collision_cars",
+    "opposite_lane",
+    "sidewalk",
+    "acceleration_x",
+    "acceleration_y",
+    "acceleration_z",
+    "platform_time",
+    "game_time",
+    "orientation_x",
+    "orientation_y",
+    "orientation_z",
+    "command",
+    "noise",
+    "camera",
+    "camera_angle",
+)
 COLUMN = {name: i for i, name in enumerate(TARGET_COLUMNS)}
 assert len(TARGET_COLUMNS) == NUM_TARGETS
 
@@ -102,11 +121,13 @@ def validate_file(path):
     if not finite.all():
         row, col = np.argwhere(~finite)[0]
         raise CorruptFileError(
-            path, "targets", f"non-finite value at frame {row}, column {col} ({TARGET_COLUMNS[col]}); "
-            f"{int((~finite).sum())} such values, expected finite floats"
+            path,
+            "targets",
+            f"non-finite value at frame {row}, column {col} ({TARGET_COLUMNS[col]}); "
+            f"{int((~finite).sum())} such values, expected finite floats",
         )
     try:
-        commands_lib.check_commands(t[:, COLUMN["command"]], where=f"column 24 (command)")
+        commands_lib.check_commands(t[:, COLUMN["command"]], where="column 24 (command)")
     except commands_lib.UnknownCommandError as e:
         raise CorruptFileError(path, "targets", str(e)) from e
     return FileInfo(str(path), int(n))
@@ -151,8 +172,9 @@ def write_file(path, rgb, targets):
     except OSError as e:
         Path(tmp).unlink(missing_ok=True)
         raise OSError(
-            e.errno, f"{path}: could not write the file ({e.strerror or e}); nothing was left "
-            "half-written and earlier files are intact"
+            e.errno,
+            f"{path}: could not write the file ({e.strerror or e}); nothing was left "
+            "half-written and earlier files are intact",
         ) from e
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -42,10 +42,15 @@ def prepare(config, workdir):
 
         sim = config.data.sim
         collect.collect(
-            folder, episodes=sim.episodes, town=sim.town, weathers=tuple(sim.weathers),
-            seed=sim.seed, frames_per_file=sim.frames_per_file,
-            files_per_episode=sim.files_per_episode, batch_size=sim.batch_episodes,
-        )  # fmt: skip
+            folder,
+            episodes=sim.episodes,
+            town=sim.town,
+            weathers=tuple(sim.weathers),
+            seed=sim.seed,
+            frames_per_file=sim.frames_per_file,
+            files_per_episode=sim.files_per_episode,
+            batch_size=sim.batch_episodes,
+        )
     config = config.copy_and_resolve_references()
     with config.unlocked():
         config.data.corl2017_dir = str(folder)

@@ -30,7 +30,7 @@ def make_frames_and_targets(rng, num_frames):
         # The lane line leans with the steer and is offset by the command, so
         # each head has its own mapping to learn.
         x = W / 2 + steer[i] * (rows - H // 3) * 1.5 + (heads[i] - 1.5) * 6
-        for r, c in zip(rows, np.clip(x.astype(int), 1, W - 2)):
+        for r, c in zip(rows, np.clip(x.astype(int), 1, W - 2), strict=False):
             rgb[i, r, c - 1 : c + 2] = (250, 250, 250)
     targets = np.zeros((num_frames, corl2017.NUM_TARGETS), np.float32)
     col = corl2017.COLUMN

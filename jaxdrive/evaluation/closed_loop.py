@@ -56,8 +56,13 @@ def _drive_chunk(policy, params, states, length, record=False):
         new = jax.vmap(env.step)(s, steer, target)
         out = None
         if record:
-            out = {"frame": frames, "steer": steer, "command": s.command, "attention": attention,
-                   "done": s.done}  # fmt: skip
+            out = {
+                "frame": frames,
+                "steer": steer,
+                "command": s.command,
+                "attention": attention,
+                "done": s.done,
+            }
         return new, out
 
     return jax.lax.scan(body, states, None, length=length)
@@ -91,31 +96,35 @@ def drive(policy, params, scenarios, keys, chunk=50, record=False, shard=True):
         if record:
             records.append(rec)
     states = jax.tree.map(lambda x: np.asarray(x)[:num], jax.device_get(states))
-    stats = {"steps": steps, "episodes": num, "frames": steps * num,
-             "wall_s": time.perf_counter() - start}  # fmt: skip
+    stats = {"steps": steps, "episodes": num, "frames": steps * num, "wall_s": time.perf_counter() - start}
     if record and records:
         records = jax.tree.map(lambda *xs: np.concatenate(xs)[:, :num], *records)
     return states, (records if record else None), stats
 
 
 def episode_results(states, ids):
-    """Per-episode result dicts (see metrics.py) from final states [B] and ids [(task, town, weather, index)]."""
+    """Per-episode result dicts (metrics.py) from final states [B] and ids (task, town, weather, index)."""
     s = jax.device_get(states)
     results = []
     for b, (task, town, weather, index) in enumerate(ids):
-        results.append({
-            "task": task, "town": town, "weather": int(weather), "index": int(index),
-            "success": bool(s.reached_goal[b]),
-            "completion": float(np.clip(_progress(s, b), 0.0, 1.0)),
-            "route_length_m": float(s.scenario.route_length[b]),
-            "distance_m": float(s.distance[b]),
-            "steps": int(s.step[b]),
-            "collision_pedestrian": int(s.collisions_pedestrian[b]),
-            "collision_vehicle": int(s.collisions_vehicle[b]),
-            "collision_other": int(s.collisions_other[b]),
-            "offroad": int(s.offroad_events[b]),
-            "opposite_lane": int(s.opposite_events[b]),
-        })  # fmt: skip
+        results.append(
+            {
+                "task": task,
+                "town": town,
+                "weather": int(weather),
+                "index": int(index),
+                "success": bool(s.reached_goal[b]),
+                "completion": float(np.clip(_progress(s, b), 0.0, 1.0)),
+                "route_length_m": float(s.scenario.route_length[b]),
+                "distance_m": float(s.distance[b]),
+                "steps": int(s.step[b]),
+                "collision_pedestrian": int(s.collisions_pedestrian[b]),
+                "collision_vehicle": int(s.collisions_vehicle[b]),
+                "collision_other": int(s.collisions_other[b]),
+                "offroad": int(s.offroad_events[b]),
+                "opposite_lane": int(s.opposite_events[b]),
+            }
+        )
     return results
 
 
@@ -130,7 +139,8 @@ def build_scenarios(groups):
     batches, ids = [], []
     for g in groups:
         group = sim_scenarios.benchmark(g.task, g.town, g.weather, num=max(g.indices) + 1)
-        batches.append(jax.tree.map(lambda x: x[np.asarray(g.indices)], group))
+        take = np.asarray(g.indices)
+        batches.append(jax.tree.map(lambda x, take=take: x[take], group))
         ids += [(g.task, g.town, g.weather, i) for i in g.indices]
     return sim_scenarios.concatenate(batches), ids
 
@@ -138,6 +148,8 @@ def build_scenarios(groups):
 def episode_keys(ids, seed=0):
     """A PRNG key per episode, a function of the episode's identity only (resumable, shardable)."""
     base = jax.random.PRNGKey(seed)
-    keys = [jax.random.fold_in(jax.random.fold_in(base, zlib.crc32(f"{t}/{town}".encode()) % 2**31),
-                               w * 1000 + i) for t, town, w, i in ids]  # fmt: skip
+    keys = [
+        jax.random.fold_in(jax.random.fold_in(base, zlib.crc32(f"{t}/{town}".encode()) % 2**31), w * 1000 + i)
+        for t, town, w, i in ids
+    ]
     return jnp.stack(keys)

@@ -21,8 +21,20 @@ from jaxdrive.evaluation import closed_loop, explain, metrics, restore, suites
 from jaxdrive.models import preprocess
 
 
-def evaluate(workdir, step=None, suite="corl2017", tasks=None, towns=None, weathers=None,
-             episodes=None, batch_episodes=64, gifs=1, offline=True, fallback=False, out_dir=None):  # fmt: skip
+def evaluate(
+    workdir,
+    step=None,
+    suite="corl2017",
+    tasks=None,
+    towns=None,
+    weathers=None,
+    episodes=None,
+    batch_episodes=64,
+    gifs=1,
+    offline=True,
+    fallback=False,
+    out_dir=None,
+):
     """Evaluates the checkpoint of `workdir`; returns the results summary."""
     config, apply_fn, params, step = restore.load_model(workdir, step, fallback=fallback)
     out_dir = Path(out_dir or Path(workdir) / "eval" / suite)
@@ -43,15 +55,25 @@ def evaluate(workdir, step=None, suite="corl2017", tasks=None, towns=None, weath
     policy = closed_loop.model_policy(apply_fn.raw, spec.image_hw)
     new, timing = drive_episodes(policy, params, todo, batch_episodes)
     episodes_all = metrics.merge_episodes(previous, new)
-    timing["inference_images_per_s"] = bare_inference_rate(apply_fn, params, min(batch_episodes, max(len(todo), 1)))
+    timing["inference_images_per_s"] = bare_inference_rate(
+        apply_fn, params, min(batch_episodes, max(len(todo), 1))
+    )
     if timing["frames"]:
         timing["closed_loop_vs_inference"] = timing["frames_per_s"] / timing["inference_images_per_s"]
-    extra = {"step": step, "workdir": str(workdir), "experiment": config.get("name", spec.variant),
-             "timing": timing, "device": str(jax.devices()[0].device_kind)}  # fmt: skip
+    extra = {
+        "step": step,
+        "workdir": str(workdir),
+        "experiment": config.get("name", spec.variant),
+        "timing": timing,
+        "device": str(jax.devices()[0].device_kind),
+    }
     summary = metrics.write_results(episodes_all, out_dir, spec.variant, suite, extra)
     print((out_dir / "results.md").read_text())
-    print(f"Drove {len(new)} episodes ({timing['frames']} frames) in {timing['wall_s']:.1f} s: "
-          f"{timing['frames_per_s']:.1f} frames/s; bare inference {timing['inference_images_per_s']:.1f} images/s")  # fmt: skip
+    print(
+        f"Drove {len(new)} episodes ({timing['frames']} frames) in {timing['wall_s']:.1f} s: "
+        f"{timing['frames_per_s']:.1f} frames/s; "
+        f"bare inference {timing['inference_images_per_s']:.1f} images/s"
+    )
 
     if spec.variant != "no_attention":
         write_explanation_pictures(policy, params, spec, groups, out_dir / "explanations", gifs)
@@ -70,14 +92,21 @@ def drive_episodes(policy, params, ids, batch_episodes):
         ids = [ids[i] for i in order]
     for lo in range(0, len(ids), batch_episodes):
         part = ids[lo : lo + batch_episodes]
-        batch = jax.tree.map(lambda x: x[lo : lo + batch_episodes], scenarios)
+        batch = jax.tree.map(lambda x, lo=lo: x[lo : lo + batch_episodes], scenarios)
         states, _, stats = closed_loop.drive(policy, params, batch, closed_loop.episode_keys(part))
         results += closed_loop.episode_results(states, part)
         frames += stats["frames"]
-        print(f"  episodes {lo + len(part)}/{len(ids)}: {stats['frames'] / stats['wall_s']:.1f} frames/s", flush=True)
+        print(
+            f"  episodes {lo + len(part)}/{len(ids)}: {stats['frames'] / stats['wall_s']:.1f} frames/s",
+            flush=True,
+        )
     wall = time.perf_counter() - start
-    return results, {"episodes": len(ids), "frames": frames, "wall_s": wall,
-                     "frames_per_s": frames / wall if frames else 0.0}  # fmt: skip
+    return results, {
+        "episodes": len(ids),
+        "frames": frames,
+        "wall_s": wall,
+        "frames_per_s": frames / wall if frames else 0.0,
+    }
 
 
 def _groups_of(ids):
@@ -139,10 +168,19 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1):
         steps = int((~records["done"][:, b]).sum())
         name = f"{task}_{town}_w{weather}_{index}"
         explain.episode_gif(
-            out_dir / f"{name}.gif", records["frame"][:steps:2, b], records["attention"][:steps:2, b],
-            records["command"][:steps:2, b], records["steer"][:steps:2, b], spec.boxes_image, spec.image_hw,
-        )  # fmt: skip
-        np.savez_compressed(out_dir / f"{name}_attention.npz", attention=records["attention"][:, b],
-                            command=records["command"][:, b], steer=records["steer"][:, b],
-                            head_names=np.asarray(commands_lib.HEAD_NAMES))  # fmt: skip
+            out_dir / f"{name}.gif",
+            records["frame"][:steps:2, b],
+            records["attention"][:steps:2, b],
+            records["command"][:steps:2, b],
+            records["steer"][:steps:2, b],
+            spec.boxes_image,
+            spec.image_hw,
+        )
+        np.savez_compressed(
+            out_dir / f"{name}_attention.npz",
+            attention=records["attention"][:, b],
+            command=records["command"][:, b],
+            steer=records["steer"][:, b],
+            head_names=np.asarray(commands_lib.HEAD_NAMES),
+        )
     print(f"Explanations in {out_dir}")

@@ -53,8 +53,10 @@ def figure5(frames, attention_all, steer_all, boxes_image, image_hw, scale=0.5):
     title = 18
     canvas = Image.new("RGB", (pw * commands_lib.NUM_HEADS, title + ph * len(frames)), "white")
     draw = ImageDraw.Draw(canvas)
-    for h, (name, colour) in enumerate(zip(commands_lib.HEAD_NAMES, commands_lib.HEAD_COLOURS)):
-        draw.text((h * pw + 4, 3), name, fill=ImageColor.getrgb(colour) if colour != "yellow" else (160, 140, 0))
+    for h, (name, colour) in enumerate(zip(commands_lib.HEAD_NAMES, commands_lib.HEAD_COLOURS, strict=False)):
+        draw.text(
+            (h * pw + 4, 3), name, fill=ImageColor.getrgb(colour) if colour != "yellow" else (160, 140, 0)
+        )
         for n, frame in enumerate(frames):
             panel = Image.fromarray(overlay(frame, maps[n, h], colour)).resize((pw, ph), Image.BILINEAR)
             canvas.paste(panel, (h * pw, title + n * ph))
@@ -83,9 +85,12 @@ def write_explanations(apply_fn, params, frames, out_dir, name="figure5"):
     spec = apply_fn.spec
     figure5(frames, attention_all, steer_all, spec.boxes_image, spec.image_hw).save(out_dir / f"{name}.png")
     np.savez_compressed(
-        out_dir / f"{name}.npz", attention_all=attention_all, steer_all=steer_all,
-        boxes_image=spec.boxes_image, head_names=np.asarray(commands_lib.HEAD_NAMES),
-    )  # fmt: skip
+        out_dir / f"{name}.npz",
+        attention_all=attention_all,
+        steer_all=steer_all,
+        boxes_image=spec.boxes_image,
+        head_names=np.asarray(commands_lib.HEAD_NAMES),
+    )
     return out_dir / f"{name}.png"
 
 
@@ -143,6 +148,10 @@ def main(argv):
 
 if __name__ == "__main__":
     from absl import app, flags
+
+    from jaxdrive import runtime
+
+    runtime.configure_cpu()
 
     flags.DEFINE_string("workdir", None, "Training work directory.", required=True)
     flags.DEFINE_integer("checkpoint", None, "Step (default: the latest).")

@@ -20,9 +20,18 @@ TRAIN_WEATHERS = (1, 3, 6, 8)
 NEW_WEATHERS = (4, 14)
 INFRACTIONS = ("collision_pedestrian", "collision_vehicle", "collision_other", "offroad", "opposite_lane")
 CSV_FIELDS = (
-    "task", "town", "weather", "index", "condition", "success", "completion",
-    "route_length_m", "distance_m", "steps", *INFRACTIONS,
-)  # fmt: skip
+    "task",
+    "town",
+    "weather",
+    "index",
+    "condition",
+    "success",
+    "completion",
+    "route_length_m",
+    "distance_m",
+    "steps",
+    *INFRACTIONS,
+)
 
 
 def condition(town, weather):
@@ -73,24 +82,36 @@ def markdown(summary, variant="attention", suite="corl2017", title=None):
         "CARLA numbers (Cultrera et al. 2020, Table 4), for reference only: different simulator."
     )
     avg = summary["average_success"]
-    lines += ["", f"Average success over all conditions: **{_fmt(avg)}%** "
-              f"(paper, CARLA: {paper.TABLE_3_AVERAGE.get(variant, '-')}%)", ""]  # fmt: skip
+    lines += [
+        "",
+        f"Average success over all conditions: **{_fmt(avg)}%** "
+        f"(paper, CARLA: {paper.TABLE_3_AVERAGE.get(variant, '-')}%)",
+        "",
+    ]
     for cond in paper.CONDITIONS:
         tasks = summary["conditions"].get(cond)
         if not tasks:
             continue
         lines += [f"## {paper.CONDITION_TITLES[cond]}", ""]
-        lines += ["| Task | episodes | success % | paper (CARLA) % | route completed % |",
-                  "| --- | --- | --- | --- | --- |"]  # fmt: skip
+        lines += [
+            "| Task | episodes | success % | paper (CARLA) % | route completed % |",
+            "| --- | --- | --- | --- | --- |",
+        ]
         for task in paper.TASKS:
             if task in tasks:
                 t = tasks[task]
                 p = ref[cond][task] if ref else "-"
-                lines.append(f"| {paper.TASK_TITLES[task]} | {t['episodes']} | {_fmt(t['success'])} "
-                             f"| {p} | {_fmt(t['completion'])} |")  # fmt: skip
-        lines += ["", "Km driven per infraction (`>` km: none in that distance):", "",
-                  "| Task | km | pedestrian | vehicle | other | off-road | opposite lane |",
-                  "| --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+                lines.append(
+                    f"| {paper.TASK_TITLES[task]} | {t['episodes']} | {_fmt(t['success'])} "
+                    f"| {p} | {_fmt(t['completion'])} |"
+                )
+        lines += [
+            "",
+            "Km driven per infraction (`>` km: none in that distance):",
+            "",
+            "| Task | km | pedestrian | vehicle | other | off-road | opposite lane |",
+            "| --- | --- | --- | --- | --- | --- | --- |",
+        ]
         for task in paper.TASKS:
             if task in tasks:
                 t = tasks[task]
@@ -106,14 +127,22 @@ def markdown(summary, variant="attention", suite="corl2017", title=None):
 def ablation_markdown(summaries):
     """The paper's ablation table: columns = runs (all, no_big_h, ...), rows = tasks (Town1)."""
     names = list(summaries)
-    lines = ["# Ablation (town1, all weathers)", "",
-             "Ours in jaxdrive towns; in brackets the paper's CARLA numbers.", "",
-             "| Task | " + " | ".join(names) + " |", "| --- |" + " --- |" * len(names)]  # fmt: skip
+    lines = [
+        "# Ablation (town1, all weathers)",
+        "",
+        "Ours in jaxdrive towns; in brackets the paper's CARLA numbers.",
+        "",
+        "| Task | " + " | ".join(names) + " |",
+        "| --- |" + " --- |" * len(names),
+    ]
     for task in paper.TASKS:
         cells = []
         for name in names:
-            eps = [t[task] for c, t in summaries[name]["conditions"].items()
-                   if c in ("training", "new_weather") and task in t]  # fmt: skip
+            eps = [
+                t[task]
+                for c, t in summaries[name]["conditions"].items()
+                if c in ("training", "new_weather") and task in t
+            ]
             total = sum(e["episodes"] for e in eps)
             ours = sum(e["success"] * e["episodes"] for e in eps) / total if total else None
             ref = paper.ABLATION.get(name, {}).get(task, "-")

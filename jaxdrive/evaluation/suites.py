@@ -35,8 +35,12 @@ def _first(n):
 
 
 def _corl2017():
-    return [Group(t, town, w, _first(sim_scenarios.NUM_EPISODES))
-            for town in TOWNS for t in TASKS for w in WEATHERS]  # fmt: skip
+    return [
+        Group(t, town, w, _first(sim_scenarios.NUM_EPISODES))
+        for town in TOWNS
+        for t in TASKS
+        for w in WEATHERS
+    ]
 
 
 def _ablation():
@@ -45,8 +49,11 @@ def _ablation():
 
 def _smoke():
     # The shortest pairs (40-75 m), so a smoke run takes seconds.
-    return [Group("straight", "town1", 1, (2, 5)), Group("one_turn", "town1", 3, (20,)),
-            Group("straight", "town2", 14, (18,))]  # fmt: skip
+    return [
+        Group("straight", "town1", 1, (2, 5)),
+        Group("one_turn", "town1", 3, (20,)),
+        Group("straight", "town2", 14, (18,)),
+    ]
 
 
 SUITES = {"corl2017": _corl2017, "ablation": _ablation, "smoke": _smoke}
@@ -56,15 +63,21 @@ def get_suite(name, tasks=None, towns=None, weathers=None, episodes=None):
     """The groups of suite `name`, optionally filtered; `episodes` caps each group's count."""
     if name not in SUITES:
         raise ValueError(f"unknown suite {name!r}; valid suites are {sorted(SUITES)}")
-    for values, valid, what in ((tasks, TASKS, "task"), (towns, TOWNS, "town"), (weathers, WEATHERS, "weather")):
+    for values, valid, what in (
+        (tasks, TASKS, "task"),
+        (towns, TOWNS, "town"),
+        (weathers, WEATHERS, "weather"),
+    ):
         bad = [v for v in values or () if v not in valid]
         if bad:
             raise ValueError(f"unknown {what}(s) {bad}; valid: {list(valid)}")
     groups = [
-        g for g in SUITES[name]()
-        if (not tasks or g.task in tasks) and (not towns or g.town in towns)
+        g
+        for g in SUITES[name]()
+        if (not tasks or g.task in tasks)
+        and (not towns or g.town in towns)
         and (not weathers or g.weather in weathers)
-    ]  # fmt: skip
+    ]
     if episodes:
         groups = [dataclasses.replace(g, indices=g.indices[:episodes]) for g in groups]
     return groups

@@ -52,9 +52,7 @@ def test_changes_images_with_per_sample_parameters(frames, augment):
 
 
 def test_zero_probabilities_give_the_input(frames):
-    off = augment_lib.Strengths(
-        brightness_p=0, contrast_p=0, colour_p=0, blur_p=0, noise_p=0, dropout_p=0
-    )
+    off = augment_lib.Strengths(brightness_p=0, contrast_p=0, colour_p=0, blur_p=0, noise_p=0, dropout_p=0)
     out = augment_lib.augment(jax.random.key(0), frames, off)
     np.testing.assert_array_equal(np.asarray(out), frames)
 

@@ -55,8 +55,18 @@ def test_reads_back_with_data_source_after_import(dummy_built):
     ex = train[0]
     assert ex["frame"].shape == (88, 200, 3) and ex["frame"].dtype == np.uint8
     assert ex["targets"].shape == (28,) and ex["targets"].dtype == np.float32
-    for key in ("steer", "gas", "brake", "speed", "command", "noise", "camera", "camera_angle",
-                "file", "frame_index"):  # fmt: skip
+    for key in (
+        "steer",
+        "gas",
+        "brake",
+        "speed",
+        "command",
+        "noise",
+        "camera",
+        "camera_angle",
+        "file",
+        "frame_index",
+    ):
         assert key in ex
     train_ids = {(train[i]["file"], train[i]["frame_index"]) for i in range(len(train))}
     val_ids = {(val[i]["file"], val[i]["frame_index"]) for i in range(len(val))}
@@ -107,8 +117,7 @@ def test_each_source_gets_its_own_dataset(tmp_path):
     b = _build(tmp_path / "carla" / "run", tmp_path / "tfds")
     assert a.data_dir != b.data_dir
     assert a.data_dir == str(corl2017_tfds.dataset_dir(tmp_path / "sim" / "run", tmp_path / "tfds"))
-    assert a.as_data_source("train")[0]["frame"].tobytes() != b.as_data_source("train")[0][
-        "frame"].tobytes()  # fmt: skip
+    assert a.as_data_source("train")[0]["frame"].tobytes() != b.as_data_source("train")[0]["frame"].tobytes()
     # Different validation fractions of a plain folder are different datasets too.
     c = _build(tmp_path / "sim" / "run", tmp_path / "tfds", validation_fraction=0.0)
     assert c.data_dir != a.data_dir and "validation" not in c.info.splits
@@ -228,10 +237,15 @@ def test_build_cli_reports_skipped_files(tmp_path, capsys):
     synthetic.write_dataset(src, num_files=2, frames_per_file=2)
     _not_hdf5(src / "data_00009.h5", None, None)
     flags = build.flags.FLAGS
-    flags([
-        "build", f"--manual_dir={src}", f"--data_dir={tmp_path / 'tfds'}", "--skip_bad_files",
-        "--validation_fraction=0",
-    ])  # fmt: skip
+    flags(
+        [
+            "build",
+            f"--manual_dir={src}",
+            f"--data_dir={tmp_path / 'tfds'}",
+            "--skip_bad_files",
+            "--validation_fraction=0",
+        ]
+    )
     try:
         build.main([])
     finally:

@@ -53,8 +53,13 @@ def test_builds_on_first_use_and_batch_layout(source):
     assert list(Path(data_dir).glob("corl2017/*/1.0.0/dataset_info.json"))
     batch = next(ds.train)
     assert batch["frames"].shape == (8, 88, 200, 3) and batch["frames"].dtype == np.uint8
-    for key, dtype in (("steer", np.float32), ("command", np.int32), ("frame", np.int32),
-                       ("speed", np.float32), ("noise", np.bool_)):  # fmt: skip
+    for key, dtype in (
+        ("steer", np.float32),
+        ("command", np.int32),
+        ("frame", np.int32),
+        ("speed", np.float32),
+        ("noise", np.bool_),
+    ):
         assert batch[key].shape == (8,) and batch[key].dtype == dtype, key
     assert batch["file"].shape == (8,) and batch["file"].dtype.kind == "U"
     json.dumps(ds.train.get_state())
@@ -82,8 +87,7 @@ def test_round_trip_equals_the_hdf5_source_byte_for_byte(source):
         return seen
 
     # One epoch of training batches holds every training frame once.
-    check(_take(ds.train, ds.steps_per_epoch),
-          [(p.name, j) for p in train_files for j in range(12)])  # fmt: skip
+    check(_take(ds.train, ds.steps_per_epoch), [(p.name, j) for p in train_files for j in range(12)])
     # Validation: every frame, in file and frame order, last batch smaller if need be.
     seen = check(ds.validation(), [(p.name, j) for p in val_files for j in range(12)])
     assert seen == [(p.name, j) for p in val_files for j in range(12)]
@@ -102,8 +106,10 @@ def test_same_seed_same_batches_other_seed_other_order(source):
     assert not all(np.array_equal(x["frame"], y["frame"]) for x, y in zip(a, d, strict=True))
     # Each epoch (6 batches of 6) holds every frame once, and epochs are reshuffled.
     two_epochs = _take(input_pipeline.create_datasets(_config(src, data_dir, 6)).train, 12)
-    ids = [[(f, int(i)) for b in bs for f, i in zip(b["file"], b["frame"], strict=True)]
-           for bs in (two_epochs[:6], two_epochs[6:])]  # fmt: skip
+    ids = [
+        [(f, int(i)) for b in bs for f, i in zip(b["file"], b["frame"], strict=True)]
+        for bs in (two_epochs[:6], two_epochs[6:])
+    ]
     assert sorted(ids[0]) == sorted(ids[1]) and ids[0] != ids[1]
 
 
@@ -172,14 +178,13 @@ def test_balance_commands_on_a_skewed_dataset(tmp_path):
         _config(tmp_path / "src", tmp_path / "tfds", batch_size=16, validation_fraction=0.0)
     )
     balanced = input_pipeline.create_datasets(
-        _config(tmp_path / "src", tmp_path / "tfds", batch_size=16, validation_fraction=0.0,
-                balance_commands=True)
-    )  # fmt: skip
+        _config(
+            tmp_path / "src", tmp_path / "tfds", batch_size=16, validation_fraction=0.0, balance_commands=True
+        )
+    )
 
     def head_shares(it, n):
-        heads = np.concatenate(
-            [np.asarray(commands_lib.command_to_head(b["command"])) for b in _take(it, n)]
-        )
+        heads = np.concatenate([np.asarray(commands_lib.command_to_head(b["command"])) for b in _take(it, n)])
         return np.bincount(heads, minlength=commands_lib.NUM_HEADS) / len(heads)
 
     assert head_shares(plain.train, 12)[0] > 0.6
@@ -204,9 +209,7 @@ def test_empty_config_and_small_dataset_errors(source, tmp_path):
 def test_process_shards_together_make_the_global_batches(source):
     src, data_dir = source
     whole = input_pipeline.create_datasets(_config(src, data_dir, batch_size=8))
-    parts = [
-        input_pipeline.create_datasets(_config(src, data_dir, batch_size=4), i, 2) for i in range(2)
-    ]
+    parts = [input_pipeline.create_datasets(_config(src, data_dir, batch_size=4), i, 2) for i in range(2)]
     assert parts[0].steps_per_epoch == whole.steps_per_epoch
     expected = _take(whole.train, 5)
     got = [_take(p.train, 5) for p in parts]
@@ -215,6 +218,8 @@ def test_process_shards_together_make_the_global_batches(source):
             joined = np.concatenate([got[0][k][key], got[1][k][key]])
             np.testing.assert_array_equal(joined, expected[k][key])
     # Validation: 12 frames as whole global batches of 8 -> one batch of 4 rows each.
-    val = [[(str(f), int(i)) for b in p.validation() for f, i in zip(b["file"], b["frame"],
-            strict=True)] for p in parts]  # fmt: skip
+    val = [
+        [(str(f), int(i)) for b in p.validation() for f, i in zip(b["file"], b["frame"], strict=True)]
+        for p in parts
+    ]
     assert len(val[0]) == len(val[1]) == 4 and not set(val[0]) & set(val[1])
