@@ -6,8 +6,8 @@ from jaxdrive import runtime
 
 runtime.configure_cpu()  # the XLA flags `make train` uses, before JAX starts
 
-from experiments import smoke
-from jaxdrive.data import synthetic
+from experiments import smoke  # noqa: E402
+from jaxdrive.data import synthetic  # noqa: E402
 
 
 @pytest.fixture

@@ -5,13 +5,13 @@
    seeded per process; the same data gave different bytes in every process.
    Deterministic serialisation sorts the map: same content, same bytes.
 2. Spilling to disk without TensorFlow. TFDS writes a split through
-`tensorflow_datasets.core.shuffle.Shuffler`, which keeps up to 1 GB in memory
-and then spills to temporary bucket files opened with `tf.io.gfile` (and
-catches `tf.errors.ResourceExhaustedError`). Those are its only uses of TensorFlow on the array_record write path, so a split over
-~19,000 CoRL2017 frames failed here with "No module named 'tensorflow'". This
-module gives the shuffler a stand-in with the same four names over local files
-(`open`, `os.path.exists`, `os.remove`). With TensorFlow installed, TFDS's own
-module is left alone.
+   `tensorflow_datasets.core.shuffle.Shuffler`, which keeps up to 1 GB in
+   memory and then spills to temporary bucket files opened with `tf.io.gfile`
+   (and catches `tf.errors.ResourceExhaustedError`). Those are its only uses
+   of TensorFlow on the array_record write path, so a split over ~19,000
+   CoRL2017 frames failed here with "No module named 'tensorflow'". The
+   shuffler gets a stand-in with the same names over local files (`open`,
+   `os.path.exists`, `os.remove`). With TensorFlow installed, it is left alone.
 """
 
 import importlib.util
