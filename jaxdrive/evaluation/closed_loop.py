@@ -88,15 +88,22 @@ def drive(policy, params, scenarios, keys, chunk=50, record=False, shard=True):
         scenarios, keys = jax.device_put((scenarios, keys), parallel.batch_sharding(mesh))
     states = jax.jit(jax.vmap(env.reset))(keys, scenarios)
     max_steps = int(np.max(np.asarray(scenarios.timeout_steps)))
-    records, steps = [], 0
+    records, steps, first_chunk_end = [], 0, None
     while steps < max_steps and not bool(jnp.all(states.done)):
         length = min(chunk, max_steps - steps)
         states, rec = _drive_chunk(policy, params, states, length, record)
         steps += length
         if record:
             records.append(rec)
+        if first_chunk_end is None:  # the first chunk carries the compilation
+            jax.block_until_ready(states)
+            first_chunk_end, first_steps = time.perf_counter(), steps
     states = jax.tree.map(lambda x: np.asarray(x)[:num], jax.device_get(states))
-    stats = {"steps": steps, "episodes": num, "frames": steps * num, "wall_s": time.perf_counter() - start}
+    end = time.perf_counter()
+    stats = {"steps": steps, "episodes": num, "frames": steps * num, "wall_s": end - start}
+    if first_chunk_end is not None and steps > first_steps:
+        # Frames/s after the first chunk: the loop's speed without compile time.
+        stats["steady_frames_per_s"] = (steps - first_steps) * num / (end - first_chunk_end)
     if record and records:
         records = jax.tree.map(lambda *xs: np.concatenate(xs)[:, :num], *records)
     return states, (records if record else None), stats

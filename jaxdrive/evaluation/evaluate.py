@@ -58,8 +58,8 @@ def evaluate(
     timing["inference_images_per_s"] = bare_inference_rate(
         apply_fn, params, min(batch_episodes, max(len(todo), 1))
     )
-    if timing["frames"]:
-        timing["closed_loop_vs_inference"] = timing["frames_per_s"] / timing["inference_images_per_s"]
+    if timing["steady_frames_per_s"]:
+        timing["closed_loop_vs_inference"] = timing["steady_frames_per_s"] / timing["inference_images_per_s"]
     extra = {
         "step": step,
         "workdir": str(workdir),
@@ -71,8 +71,8 @@ def evaluate(
     print((out_dir / "results.md").read_text())
     print(
         f"Drove {len(new)} episodes ({timing['frames']} frames) in {timing['wall_s']:.1f} s: "
-        f"{timing['frames_per_s']:.1f} frames/s; "
-        f"bare inference {timing['inference_images_per_s']:.1f} images/s"
+        f"{timing['frames_per_s']:.1f} frames/s ({timing['steady_frames_per_s'] or 0:.1f} after "
+        f"compilation); bare inference {timing['inference_images_per_s']:.1f} images/s"
     )
 
     if spec.variant != "no_attention":
@@ -82,7 +82,7 @@ def evaluate(
 
 def drive_episodes(policy, params, ids, batch_episodes):
     """Drives episodes in batches of `batch_episodes` (all tasks, towns, weathers mixed)."""
-    results, frames, start = [], 0, time.perf_counter()
+    results, frames, start, steady = [], 0, time.perf_counter(), []
     # Longest first, so each batch's episodes end at about the same time.
     groups = _groups_of(ids)
     scenarios, ids = closed_loop.build_scenarios(groups) if groups else (None, [])
@@ -96,6 +96,8 @@ def drive_episodes(policy, params, ids, batch_episodes):
         states, _, stats = closed_loop.drive(policy, params, batch, closed_loop.episode_keys(part))
         results += closed_loop.episode_results(states, part)
         frames += stats["frames"]
+        if "steady_frames_per_s" in stats:
+            steady.append(stats["steady_frames_per_s"])
         print(
             f"  episodes {lo + len(part)}/{len(ids)}: {stats['frames'] / stats['wall_s']:.1f} frames/s",
             flush=True,
@@ -106,6 +108,8 @@ def drive_episodes(policy, params, ids, batch_episodes):
         "frames": frames,
         "wall_s": wall,
         "frames_per_s": frames / wall if frames else 0.0,
+        # Median over batches of frames/s after each batch's first (compiling) chunk.
+        "steady_frames_per_s": float(np.median(steady)) if steady else None,
     }
 
 

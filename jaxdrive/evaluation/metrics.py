@@ -164,6 +164,14 @@ def write_results(episodes, out_dir, variant="attention", suite="corl2017", extr
         for e in episodes:
             writer.writerow({**e, "condition": condition(e["town"], e["weather"])})
     md = markdown(summary, variant, suite)
+    timing = (extra or {}).get("timing")
+    if timing and timing.get("frames"):
+        md += (
+            f"\nSpeed ({(extra or {}).get('device', '?')}): {timing['episodes']} episodes, "
+            f"{timing['frames']} frames in {timing['wall_s']:.1f} s; "
+            f"{timing.get('steady_frames_per_s') or 0:.1f} frames/s after compilation against "
+            f"{timing.get('inference_images_per_s', 0):.1f} images/s of bare inference.\n"
+        )
     if suite == "ablation":
         md += "\n" + ablation_markdown({_ablation_name(variant, extra): summary})
     (out_dir / "results.md").write_text(md)
