@@ -87,6 +87,23 @@ def test_roi_max_pool_equals_reference_on_random_boxes(seed):
     np.testing.assert_array_equal(got, reference_roi_pool(features, boxes))
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_roi_max_pool_other_map_and_output_sizes(seed):
+    # Bin edges are float32 arithmetic in torchvision; XLA's CPU division is not
+    # correctly rounded, so these once differed by a cell (7 / 3 one ulp high).
+    rng = np.random.default_rng(100 + seed)
+    height, width = (int(v) for v in rng.integers(5, 30, 2))
+    output_size = (int(rng.integers(1, 6)), 3)  # a bin count that is no power of two
+    features = rng.normal(size=(1, height, width, 2)).astype(np.float32)
+    x = rng.uniform(-4, width + 4, (40, 2))
+    y = rng.uniform(-4, height + 4, (40, 2))
+    boxes = np.stack([x.min(1), y.min(1), x.max(1), y.max(1)], 1).astype(np.float32)
+    expected = reference_roi_pool(features, boxes, output_size)
+    traced = jax.jit(roi.roi_max_pool, static_argnums=2)(features, boxes, output_size)
+    np.testing.assert_array_equal(np.asarray(traced), expected)
+    np.testing.assert_array_equal(np.asarray(roi.roi_max_pool_static(features, boxes, output_size)), expected)
+
+
 def test_roi_max_pool_on_the_paper_grid():
     rng = np.random.default_rng(3)
     features = rng.normal(size=(1, 26, 68, 4)).astype(np.float32)

@@ -1,5 +1,7 @@
 """Parameter initialisers and the two layer types, as pure functions over dicts."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -11,9 +13,10 @@ def init_conv(key, kernel, in_channels, out_channels):
     return {"w": w, "b": jnp.zeros((out_channels,))}
 
 
-# Strided convs on at least this many input channels run as space-to-depth
-# stride-1 convs (`_conv_space_to_depth`); below it (the RGB layer) the direct
-# conv is faster. Measured on XLA CPU, see benchmarks/README.md.
+# Strided convs on at least this many input channels take their gradients
+# through the space-to-depth formulation (`_conv_space_to_depth`); below it
+# (the RGB layer, whose input gradient nobody needs) the direct conv's own
+# gradient is faster. Measured on XLA CPU, see benchmarks/README.md.
 SPACE_TO_DEPTH_MIN_CHANNELS = 8
 
 
@@ -21,10 +24,34 @@ def conv(params, x, stride):
     """VALID convolution of NHWC `x` with HWIO weights, plus bias."""
     w = params["w"].astype(x.dtype)
     if stride > 1 and x.shape[-1] >= SPACE_TO_DEPTH_MIN_CHANNELS:
-        y = _conv_space_to_depth(x, w, stride)
+        y = _conv_strided(x, w, stride)
     else:
         y = _conv_direct(x, w, stride)
     return y + params["b"].astype(x.dtype)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _conv_strided(x, w, stride):
+    """A strided conv: forward as XLA's direct conv, gradients as space-to-depth.
+
+    Same mathematics both ways. XLA CPU runs the direct strided conv's forward
+    faster, but its input gradient (a conv over a dilated map) several times
+    slower than the stride-1 convs of the space-to-depth form.
+    """
+    return _conv_direct(x, w, stride)
+
+
+def _conv_strided_fwd(x, w, stride):
+    return _conv_direct(x, w, stride), (x, w)
+
+
+def _conv_strided_bwd(stride, residuals, g):
+    x, w = residuals
+    _, vjp = jax.vjp(lambda x, w: _conv_space_to_depth(x, w, stride), x, w)
+    return vjp(g)
+
+
+_conv_strided.defvjp(_conv_strided_fwd, _conv_strided_bwd)
 
 
 def _conv_direct(x, w, stride):

@@ -13,6 +13,7 @@ maxima over windows of 2^k cells. Done along W, then along H; exact, because
 max is idempotent.
 """
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -78,20 +79,23 @@ def image_to_feature_boxes(boxes, image_hw, feature_hw):
     return np.asarray(boxes, np.float32) * np.asarray([sx, sy, sx, sy], np.float32)
 
 
-def _round_half_away(x):
-    return jnp.sign(x) * jnp.floor(jnp.abs(x) + 0.5)
+def _bin_edges(boxes, feature_hw, output_size):
+    """(h [R, bins_h, 2], w [R, bins_w, 2]) int32 [lo, hi) ranges for concrete or traced boxes.
 
-
-def _bin_edges(start, end, size, bins):
-    """Integer bin ranges [lo, hi) per box and bin, clipped to [0, size]: [R, bins] each."""
-    start = _round_half_away(start).astype(jnp.int32)
-    end = _round_half_away(end).astype(jnp.int32)
-    length = jnp.maximum(end - start + 1, 1).astype(jnp.float32)
-    bin_size = length / bins
-    p = jnp.arange(bins, dtype=jnp.float32)
-    lo = jnp.floor(p[None] * bin_size[:, None]).astype(jnp.int32) + start[:, None]
-    hi = jnp.ceil((p[None] + 1) * bin_size[:, None]).astype(jnp.int32) + start[:, None]
-    return jnp.clip(lo, 0, size), jnp.clip(hi, 0, size)
+    Always computed by `static_bin_edges` in NumPy, on the host for traced boxes:
+    XLA's CPU division is not correctly rounded (7 / 3 comes out one ulp high),
+    which moves some bin edges by a cell against torchvision's float32 arithmetic.
+    """
+    if not isinstance(boxes, jax.core.Tracer):
+        return tuple(jnp.asarray(e) for e in static_bin_edges(np.asarray(boxes), feature_hw, output_size))
+    r = boxes.shape[0]
+    shapes = (
+        jax.ShapeDtypeStruct((r, output_size[0], 2), jnp.int32),
+        jax.ShapeDtypeStruct((r, output_size[1], 2), jnp.int32),
+    )
+    return jax.pure_callback(
+        lambda b: static_bin_edges(np.asarray(b), feature_hw, output_size), shapes, boxes
+    )
 
 
 def _sparse_table(x, axis):
@@ -131,12 +135,14 @@ def roi_max_pool(features, boxes, output_size=(4, 4)):
       [B, R, bins_h, bins_w, C]; 0 in bins that fall outside the map.
     """
     features = jnp.asarray(features)
-    boxes = jnp.asarray(boxes, jnp.float32)
+    if not isinstance(boxes, jax.core.Tracer):
+        boxes = np.asarray(boxes, np.float32)
     _, height, width, _ = features.shape
     bins_h, bins_w = output_size
     r = boxes.shape[0]
-    w_lo, w_hi = _bin_edges(boxes[:, 0], boxes[:, 2], width, bins_w)  # [R, bins_w]
-    h_lo, h_hi = _bin_edges(boxes[:, 1], boxes[:, 3], height, bins_h)  # [R, bins_h]
+    h_edges, w_edges = _bin_edges(boxes, (height, width), output_size)
+    h_lo, h_hi = h_edges[..., 0], h_edges[..., 1]  # [R, bins_h]
+    w_lo, w_hi = w_edges[..., 0], w_edges[..., 1]  # [R, bins_w]
 
     # Along W: [B, H, R * bins_w, C].
     table_w = _sparse_table(features, axis=2)  # [Kw, B, H, W, C]

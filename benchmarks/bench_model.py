@@ -1,0 +1,371 @@
+"""Speed of the paper's model: train step and inference, JAX against the PyTorch reference.
+
+Both frameworks get the same batch (paper resolution, batch 64 by default),
+the same parameters (copied from JAX into PyTorch) and the same work: an
+inference pass (steer and attention), or a training step (forward, MSE through
+the command's head, backward, Adam). They are timed alternately in one process
+(`timing.interleaved`), so load from other users of the machine hits both;
+the ratios are medians over rounds.
+"""
+
+import functools
+import time
+
+import numpy as np
+
+from benchmarks import timing
+
+
+def model_flops(spec):
+    """Analytic FLOPs (2 per multiply-add) of one image: forward, and a training step.
+
+    The training step is forward + backward (input and weight gradients,
+    2x forward), less the first conv's input gradient, which nobody needs.
+    """
+    from jaxdrive import commands as commands_lib
+    from jaxdrive.models import backbone
+
+    h, w = spec.image_hw
+    c = 3
+    convs = []
+    sizes_hw = backbone.layer_output_hw((h, w))
+    for (kernel, _, out), (ho, wo) in zip(backbone.LAYERS, sizes_hw, strict=True):
+        convs.append(2 * ho * wo * out * kernel * kernel * c)
+        c = out
+    heads = commands_lib.NUM_HEADS
+    r, f = spec.num_regions, spec.region_features
+    dense = 2 * heads * r * f * r  # joint attention logits
+    dense += 2 * heads * r * f  # weighted sum of regions
+    sizes = (f, *spec.head_sizes, 1)
+    dense += sum(2 * heads * a * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+    forward = sum(convs) + dense
+    return {
+        "forward": forward,
+        "train": 3 * forward - convs[0],
+        "conv_forward": convs,
+        "dense_forward": dense,
+    }
+
+
+def make_batch(spec, batch_size, seed=0):
+    rng = np.random.default_rng(seed)
+    return {
+        "images": rng.random((batch_size, *spec.image_hw, 3), dtype=np.float32),
+        "command": rng.choice(np.asarray([2, 3, 4, 5]), batch_size).astype(np.int32),
+        "steer": rng.uniform(-1, 1, batch_size).astype(np.float32),
+        "frames": rng.integers(0, 256, (batch_size, 88, 200, 3), dtype=np.uint8),
+    }
+
+
+class JaxModel:
+    """Compiled inference and training step of the JAX model, with their compile times."""
+
+    def __init__(self, config, batch):
+        import jax
+        import jax.numpy as jnp
+        import optax
+
+        from jaxdrive import models, train
+
+        self.config = config
+        apply_fn, params = models.create(config, jax.random.PRNGKey(config.seed))
+        self.spec, self.params = apply_fn.spec, params
+        raw = apply_fn.raw
+        tx = train.create_optimizer(config)
+        self.images = jnp.asarray(batch["images"])
+        self.command = jnp.asarray(batch["command"])
+        self.steer = jnp.asarray(batch["steer"])
+        self.compile_s = {}
+
+        def infer(params, images, command):
+            return raw(params, images, command)
+
+        def step(state, images, command, steer):
+            params, opt_state = state
+
+            def loss_fn(p):
+                return train.steer_loss(raw(p, images, command), steer)
+
+            loss, grads = jax.value_and_grad(loss_fn)(params)
+            updates, opt_state = tx.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), loss
+
+        self.infer = self._compile("infer", jax.jit(infer), params, self.images, self.command)
+        self.state = (jax.tree.map(jnp.copy, params), tx.init(params))
+        self.step = self._compile(
+            "train", jax.jit(step, donate_argnums=(0,)), self.state, self.images, self.command,
+            self.steer,
+        )  # fmt: skip
+
+        # The project's own train_step: stored frames in, upsampled to 264 x 600 inside.
+        _, _, tstate = train.create_train_state(config, jax.random.PRNGKey(config.seed))
+        self.tstate = tstate
+        self.frames_batch = {
+            "frames": jnp.asarray(batch["frames"]),
+            "command": self.command,
+            "steer": self.steer,
+        }
+        self.key = jax.random.PRNGKey(1)
+        self.train_step = self._compile(
+            "train_step_frames",
+            jax.jit(functools.partial(train.train_step, raw, tx, config), donate_argnums=(0,)),
+            tstate, self.frames_batch, self.key,
+        )  # fmt: skip
+
+    def _compile(self, name, jitted, *args):
+        t0 = time.perf_counter()
+        compiled = jitted.lower(*args).compile()
+        self.compile_s[name] = time.perf_counter() - t0
+        return compiled
+
+    def run_infer(self):
+        return timing.block(self.infer(self.params, self.images, self.command))
+
+    def run_train(self):
+        self.state, loss = self.step(self.state, self.images, self.command, self.steer)
+        return timing.block(loss)
+
+    def run_train_step(self):
+        self.tstate, metrics = self.train_step(self.tstate, self.frames_batch, self.key)
+        return timing.block(metrics["loss"])
+
+
+class TorchModel:
+    """The PyTorch reference on the same batch and parameters."""
+
+    def __init__(self, spec, params, batch, learning_rate, device="cpu"):
+        import torch
+
+        from benchmarks import torch_reference
+
+        self.torch = torch
+        self.device = device
+        model = torch_reference.DrivingModel(spec)
+        self.model = torch_reference.load_jax_params(model, params).to(device)
+        self.images = torch.from_numpy(batch["images"]).permute(0, 3, 1, 2).contiguous().to(device)
+        self.command = torch.from_numpy(batch["command"]).long().to(device)
+        self.steer = torch.from_numpy(batch["steer"]).to(device)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=learning_rate)
+        self.compile_s = {}
+        t0 = time.perf_counter()
+        self.initial_steer = self.run_infer()[0].cpu().numpy()  # before any Adam step
+        self.compile_s["infer_first_call"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        self.run_train()
+        self.compile_s["train_first_call"] = time.perf_counter() - t0
+
+    def _sync(self):
+        if self.device != "cpu":
+            self.torch.cuda.synchronize()
+
+    def run_infer(self):
+        with self.torch.inference_mode():
+            out = self.model(self.images, self.command)
+        self._sync()
+        return out
+
+    def run_train(self):
+        self.opt.zero_grad(set_to_none=True)
+        steer, _ = self.model(self.images, self.command)
+        loss = ((steer - self.steer) ** 2).mean()
+        loss.backward()
+        self.opt.step()
+        self._sync()
+        return loss
+
+
+def _torch_device():
+    import jax
+    import torch
+
+    if jax.default_backend() == "gpu" and torch.cuda.is_available():
+        return "cuda"
+    return "cpu"
+
+
+def agreement(jax_model, torch_model):
+    """Max |steer| difference between the two frameworks on the bench batch (same params)."""
+    jax_steer = np.asarray(jax_model.run_infer()["steer"])
+    return float(np.max(np.abs(jax_steer - torch_model.initial_steer)))
+
+
+def bf16_effect(config, batch):
+    """How far bfloat16 compute moves the outputs and gradients from float32 (same params)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxdrive import models, train
+
+    out = {}
+    results = {}
+    for dtype in ("float32", "bfloat16"):
+        c = config.copy_and_resolve_references()
+        c.model.compute_dtype = dtype
+        apply_fn, params = models.create(c, jax.random.PRNGKey(c.seed))
+        images, command = jnp.asarray(batch["images"]), jnp.asarray(batch["command"])
+
+        def loss_fn(p, apply_raw=apply_fn.raw, images=images, command=command):
+            o = apply_raw(p, images, command)
+            return train.steer_loss(o, jnp.asarray(batch["steer"])), o
+
+        (loss, o), grads = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(params)
+        results[dtype] = (np.asarray(o["steer"]), np.asarray(o["attention"]), float(loss), grads)
+    s32, a32, l32, g32 = results["float32"]
+    s16, a16, l16, g16 = results["bfloat16"]
+    v32 = np.concatenate([np.ravel(x) for x in jax.tree.leaves(g32)])
+    v16 = np.concatenate([np.ravel(x) for x in jax.tree.leaves(g16)])
+    out["steer_max_abs_diff"] = float(np.max(np.abs(s16 - s32)))
+    out["steer_rms_fp32"] = float(np.sqrt(np.mean(s32**2)))
+    out["attention_max_abs_diff"] = float(np.max(np.abs(a16 - a32)))
+    out["loss_fp32"], out["loss_bf16"] = l32, l16
+    out["grad_cosine"] = float(v16 @ v32 / (np.linalg.norm(v16) * np.linalg.norm(v32)))
+    return out
+
+
+def plain_agreement(config, batch, n=4):
+    """Max |difference| of steer, attention and gradients against the plain formulation.
+
+    The plain formulation is the model as first written: direct lax convs
+    and the generic (traced-box) roi_max_pool. Same parameters, n images.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from jaxdrive import models, train
+    from jaxdrive.models import layers, roi
+
+    images, command = jnp.asarray(batch["images"][:n]), jnp.asarray(batch["command"][:n])
+    steer = jnp.asarray(batch["steer"][:n])
+
+    def outputs():
+        apply_fn, params = models.create(config, jax.random.PRNGKey(config.seed))
+
+        def loss_fn(p):
+            o = apply_fn.raw(p, images, command)
+            return train.steer_loss(o, steer), o
+
+        (_, o), g = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(params)
+        return jax.device_get((o["steer"], o["attention"], g))
+
+    fast = outputs()
+    saved = layers.SPACE_TO_DEPTH_MIN_CHANNELS, roi.roi_max_pool_static
+    try:
+        layers.SPACE_TO_DEPTH_MIN_CHANNELS, roi.roi_max_pool_static = float("inf"), roi.roi_max_pool
+        plain = outputs()
+    finally:
+        layers.SPACE_TO_DEPTH_MIN_CHANNELS, roi.roi_max_pool_static = saved
+    grad_diff = max(
+        float(np.max(np.abs(a - b)) / (np.max(np.abs(b)) + 1e-30))
+        for a, b in zip(jax.tree.leaves(fast[2]), jax.tree.leaves(plain[2]), strict=True)
+    )
+    return {
+        "steer_max_abs_diff": float(np.max(np.abs(fast[0] - plain[0]))),
+        "attention_max_abs_diff": float(np.max(np.abs(fast[1] - plain[1]))),
+        "grad_max_rel_diff": grad_diff,
+    }
+
+
+def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf16=True):
+    """Times JAX (float32, and bfloat16 if asked) and PyTorch; returns a dict of results."""
+    import jax
+
+    config = config.copy_and_resolve_references()
+    config.batch_size = batch_size
+    config.model.compute_dtype = "float32"
+    batch = make_batch(_spec(config), batch_size)
+    result = {"batch_size": batch_size, "image_hw": list(config.model.image_hw)}
+
+    jax_fp32 = JaxModel(config, batch)
+    result["flops_per_image"] = model_flops(jax_fp32.spec)
+    result["compile_s"] = {"jax_float32": jax_fp32.compile_s}
+    fns = {
+        "jax_float32/infer": jax_fp32.run_infer,
+        "jax_float32/train": jax_fp32.run_train,
+        "jax_float32/train_step_frames": jax_fp32.run_train_step,
+    }
+    if bf16:
+        c16 = config.copy_and_resolve_references()
+        c16.model.compute_dtype = "bfloat16"
+        jax_bf16 = JaxModel(c16, batch)
+        result["compile_s"]["jax_bfloat16"] = jax_bf16.compile_s
+        fns["jax_bfloat16/infer"] = jax_bf16.run_infer
+        fns["jax_bfloat16/train"] = jax_bf16.run_train
+    torch_model = None
+    if with_torch:
+        device = _torch_device()
+        torch_model = TorchModel(
+            jax_fp32.spec, jax_fp32.params, batch, config.learning_rate, device
+        )
+        result["compile_s"]["torch_float32"] = torch_model.compile_s
+        result["torch"] = {
+            "version": torch_model.torch.__version__,
+            "threads": torch_model.torch.get_num_threads(),
+            "device": device,
+            "max_abs_steer_diff_vs_jax": agreement(jax_fp32, torch_model),
+        }
+        fns["torch_float32/infer"] = torch_model.run_infer
+        fns["torch_float32/train"] = torch_model.run_train
+
+    for fn in fns.values():  # warm-up: one more call each after compilation
+        fn()
+    # Alternate inference and training separately, so each pair meets the same load.
+    times = {}
+    for kind in ("infer", "train"):
+        group = {k: v for k, v in fns.items() if k.split("/")[1].startswith(kind)}
+        times.update(timing.interleaved(group, rounds, steps_per_round))
+    result["timings"] = {}
+    for name, secs in times.items():
+        s = timing.summary(secs, batch_size)
+        kind = "train" if "/train" in name else "forward"
+        s["images_per_s"] = s.pop("per_s")
+        s["best_images_per_s"] = s.pop("best_per_s")
+        s["gflop_per_s"] = s["images_per_s"] * result["flops_per_image"][kind] / 1e9
+        s["seconds"] = secs
+        result["timings"][name] = s
+    if with_torch:
+        result["ratio_vs_torch"] = {}
+        for kind in ("infer", "train"):
+            for dtype in ("float32", "bfloat16"):
+                name = f"jax_{dtype}/{kind}"
+                if name in times:
+                    result["ratio_vs_torch"][name] = timing.ratio_per_round(
+                        times[name], times[f"torch_float32/{kind}"], steps_per_round
+                    )
+    if bf16:
+        result["bf16_effect"] = bf16_effect(config, batch)
+    result["vs_plain_formulation"] = plain_agreement(config, batch)
+    result["jax_device"] = jax.devices()[0].device_kind
+    return result
+
+
+def _spec(config):
+    from jaxdrive import models
+
+    return models.spec_from_config(config.model)
+
+
+def roi_pool_op(spec, batch_size=64, calls=20):
+    """Time of the RoI pool alone on a [B, 26, 68, 64] feature map: forward, forward+backward."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxdrive.models import roi
+
+    h, w = spec.feature_hw
+    x = jnp.asarray(np.random.default_rng(0).random((batch_size, h, w, 64), np.float32))
+    boxes = spec.boxes_feature
+    out = {}
+    variants = {"generic": lambda f: roi.roi_max_pool(f, boxes, spec.pool_size)}
+    if hasattr(roi, "roi_max_pool_static"):
+        variants["static"] = lambda f: roi.roi_max_pool_static(f, boxes, spec.pool_size)
+    for name, pool in variants.items():
+        fwd = jax.jit(pool)
+        bwd = jax.jit(jax.grad(lambda f, pool=pool: jnp.sum(pool(f) ** 2)))
+        timing.block(fwd(x)), timing.block(bwd(x))
+        tf = timing.summary(timing.time_calls(lambda fwd=fwd: timing.block(fwd(x)), calls), 1)
+        tb = timing.summary(timing.time_calls(lambda bwd=bwd: timing.block(bwd(x)), calls), 1)
+        out[name] = {
+            "forward_ms": tf["median_s"] * 1e3,
+            "forward_backward_ms": tb["median_s"] * 1e3,
+        }
+    return out

@@ -1,0 +1,243 @@
+"""`make bench`: speed of the paper's model and its surroundings, as JSON and a table.
+
+    python -m benchmarks.run [--only=model,roi,matmul,input,sim,eval] [--rounds=N]
+                             [--no-torch] [--no-bf16] [--plain-xla]
+
+Writes benchmarks/results/<part>.json and benchmarks/results/summary.json and
+prints one table. JAX runs with `jaxdrive.runtime.configure_cpu()` (the XLA
+flags the library uses) unless --plain-xla. The PyTorch reference
+(benchmarks/torch_reference.py, the optional `bench` dependency group) is
+timed in the same process, alternating with JAX, so its ratio holds on a
+shared machine; without torch its column is skipped with a note.
+"""
+
+import argparse
+import importlib
+import importlib.util
+import json
+import os
+import platform
+import time
+import traceback
+from pathlib import Path
+
+RESULTS = Path(__file__).parent / "results"
+PARTS = ("matmul", "model", "roi", "input", "sim", "eval")
+
+
+def _parse(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", default=",".join(PARTS), help=f"comma list of {PARTS}")
+    p.add_argument("--experiment", default="paper", help="experiments/<name>.py to benchmark")
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds (JAX vs PyTorch)")
+    p.add_argument("--steps-per-round", type=int, default=2)
+    p.add_argument("--no-torch", action="store_true", help="skip the PyTorch reference")
+    p.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 JAX model")
+    p.add_argument("--plain-xla", action="store_true", help="XLA defaults, no configure_cpu()")
+    p.add_argument("--plain-model", action="store_true",
+                   help="the model as first written (generic roi_max_pool, direct convs), "
+                        "for before/after")
+    p.add_argument("--tag", default="", help="suffix for result file names")
+    args = p.parse_args(argv)
+    args.only = [s for s in args.only.split(",") if s]
+    unknown = set(args.only) - set(PARTS)
+    if unknown:
+        p.error(f"--only: unknown parts {sorted(unknown)}; expected some of {PARTS}")
+    return args
+
+
+def _have_torch():
+    return importlib.util.find_spec("torch") is not None
+
+
+def _cpu_name():
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _device_info():
+    import jax
+
+    d = jax.devices()[0]
+    return {
+        "backend": jax.default_backend(),
+        "device_kind": d.device_kind,
+        "device_count": jax.device_count(),
+        "cpu": _cpu_name(),
+        "cpu_count": os.cpu_count(),
+        "jax": jax.__version__,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "load_average_at_start": os.getloadavg(),
+    }
+
+
+def _optional(module, notes):
+    """Imports benchmarks.<module> and calls run(); None and a note if missing or failing."""
+    if importlib.util.find_spec(f"benchmarks.{module}") is None:
+        notes.append(f"{module}: benchmarks/{module}.py not present, skipped")
+        return None
+    try:
+        return importlib.import_module(f"benchmarks.{module}").run()
+    except Exception as e:  # a neighbour's benchmark must not sink the whole run
+        notes.append(f"{module}: failed ({type(e).__name__}: {e}), skipped")
+        traceback.print_exc()
+        return None
+
+
+def _closed_loop_eval(notes):
+    """Hook: closed-loop evaluation episodes/s (jaxdrive.evaluation, benchmarks/bench_eval.py)."""
+    if importlib.util.find_spec("jaxdrive.evaluation") is None:
+        notes.append("eval: closed-loop evaluation episodes/s not available yet "
+                     "(no jaxdrive.evaluation)")
+        return None
+    if importlib.util.find_spec("benchmarks.bench_eval") is None:
+        notes.append("eval: closed-loop evaluation episodes/s not available yet "
+                     "(no benchmarks/bench_eval.py)")
+        return None
+    return _optional("bench_eval", notes)
+
+
+def _write(name, result, tag):
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / f"{name}{'_' + tag if tag else ''}.json"
+    path.write_text(json.dumps(result, indent=2, default=float))
+    return path
+
+
+def _find(d, *keys, default=None):
+    for k in keys:
+        if not isinstance(d, dict) or k not in d:
+            return default
+        d = d[k]
+    return d
+
+
+def table(summary):
+    """The printed table: one row per measurement."""
+    rows = []
+    peak = _find(summary, "matmul", "peak_fp32_gflop_per_s")
+    peak16 = _find(summary, "matmul", "peak_bf16_gflop_per_s")
+    model = summary.get("model") or {}
+    for name, t in (model.get("timings") or {}).items():
+        ratio = _find(model, "ratio_vs_torch", name)
+        gfs = t["gflop_per_s"]
+        p = peak16 if "bfloat16" in name else peak
+        rows.append((
+            f"model {name} (batch {model['batch_size']})",
+            f"{t['images_per_s']:.1f} img/s (best {t['best_images_per_s']:.1f})",
+            f"{gfs:.0f} GFLOP/s" + (f" = {100 * gfs / p:.0f}% of matmul" if p else ""),
+            f"x{ratio:.2f} vs torch" if ratio else "",
+        ))  # fmt: skip
+    for dtype, c in (model.get("compile_s") or {}).items():
+        rows.append((f"compile {dtype}", ", ".join(f"{k} {v:.1f} s" for k, v in c.items()), "", ""))
+    if "bf16_effect" in model:
+        e = model["bf16_effect"]
+        rows.append((
+            "bf16 vs fp32 outputs",
+            f"max |d steer| {e['steer_max_abs_diff']:.2e} (rms steer {e['steer_rms_fp32']:.2e})",
+            f"grad cosine {e['grad_cosine']:.4f}",
+            f"max |d alpha| {e['attention_max_abs_diff']:.1e}",
+        ))  # fmt: skip
+    if "vs_plain_formulation" in model:
+        e = model["vs_plain_formulation"]
+        rows.append(("fast vs plain formulation", f"max |d steer| {e['steer_max_abs_diff']:.1e}",
+                     f"max |d alpha| {e['attention_max_abs_diff']:.1e}",
+                     f"grads max rel diff {e['grad_max_rel_diff']:.1e}"))
+    if "torch" in model:
+        rows.append(("torch reference", f"torch {model['torch']['version']}, "
+                     f"{model['torch']['threads']} threads",
+                     f"max |steer - jax| {model['torch']['max_abs_steer_diff_vs_jax']:.1e}", ""))
+    for name, r in (summary.get("roi") or {}).items():
+        rows.append((f"roi pool {name} (batch {summary.get('batch')})",
+                     f"fwd {r['forward_ms']:.2f} ms",
+                     f"fwd+bwd {r['forward_backward_ms']:.2f} ms", ""))
+    mm = summary.get("matmul") or {}
+    for k, v in mm.items():
+        if isinstance(v, dict):
+            rows.append((f"matmul {k} {v['n']}^3", f"{v['gflop_per_s']:.0f} GFLOP/s",
+                         f"best {v['best_gflop_per_s']:.0f}", ""))
+    inp = summary.get("input")
+    if inp:
+        for w, r in (inp.get("pipeline") or {}).items():
+            rows.append((f"input pipeline {w}", f"{r['no_augment']['images_per_s']:.0f} img/s",
+                         f"with augment {r['with_augment']['images_per_s']:.0f} img/s", ""))
+    sim = summary.get("sim")
+    if sim:
+        for k, v in sim.items():
+            if k.startswith("batch_") and isinstance(v, dict):
+                rate = {n: r.get("frames_per_s", r.get("steps_per_s")) for n, r in v.items()
+                        if isinstance(r, dict)}
+                rows.append((f"sim {k.replace('_', ' ')}",
+                             ", ".join(f"{n} {r:.0f}/s" for n, r in rate.items() if r), "", ""))
+    ev = summary.get("eval")
+    if ev:
+        for k, v in ev.items():
+            if isinstance(v, (int, float)):
+                rows.append((f"closed-loop eval {k}", f"{v:.2f}", "", ""))
+    widths = [max(len(r[i]) for r in rows) if rows else 0 for i in range(4)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    dev = summary["device"]
+    head = (f"device: {dev['device_kind']} ({dev['backend']}, {dev['cpu']}, "
+            f"{dev['cpu_count']} CPUs)"
+            f", load at start {tuple(round(x, 1) for x in dev['load_average_at_start'])}\n"
+            f"XLA_FLAGS: {dev['xla_flags'] or '(none)'}")
+    return "\n".join([head, *lines, *(f"note: {n}" for n in summary["notes"])])
+
+
+def main(argv=None):
+    args = _parse(argv)
+    notes = []
+    if not args.plain_xla:
+        from jaxdrive import runtime
+
+        runtime.configure_cpu()
+    from experiments import paper  # noqa: F401  (the default experiment)
+
+    if args.plain_model:
+        from jaxdrive.models import layers, roi
+
+        roi.roi_max_pool_static = roi.roi_max_pool
+        layers.SPACE_TO_DEPTH_MIN_CHANNELS = float("inf")
+        notes.append("--plain-model: generic roi_max_pool and direct convs (the first version)")
+    config = importlib.import_module(f"experiments.{args.experiment}").get_config()
+    with_torch = not args.no_torch and _have_torch()
+    if not args.no_torch and not with_torch:
+        notes.append("torch not installed: PyTorch column skipped (pip install the 'bench' group)")
+    summary = {"device": _device_info(), "batch": args.batch, "notes": notes,
+               "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    from benchmarks import bench_model, matmul_peak
+
+    if "matmul" in args.only:
+        summary["matmul"] = matmul_peak.run(with_torch=with_torch)
+    if "model" in args.only:
+        summary["model"] = bench_model.run(
+            config, args.batch, args.rounds, args.steps_per_round, with_torch, not args.no_bf16
+        )
+        _write("model", summary["model"], args.tag)
+    if "roi" in args.only:
+        summary["roi"] = bench_model.roi_pool_op(bench_model._spec(config), args.batch)
+    if "input" in args.only:
+        summary["input"] = _optional("bench_input", notes)
+    if "sim" in args.only:
+        summary["sim"] = _optional("bench_sim", notes)
+    if "eval" in args.only:
+        summary["eval"] = _closed_loop_eval(notes)
+    if "matmul" in args.only and "model" in args.only:
+        summary["matmul"] = {**summary["matmul"], **{
+            f"after_{k}": v for k, v in matmul_peak.run(with_torch=with_torch).items()
+            if k.startswith("peak")}}  # fmt: skip
+    text = table(summary)
+    summary["table"] = text.splitlines()
+    path = _write("summary", summary, args.tag)
+    print(text)
+    print(f"results: {path}")
+
+
+if __name__ == "__main__":
+    main()
