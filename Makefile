@@ -45,7 +45,12 @@ test-fast: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check jaxdrive experiments data_pipelines tests benchmarks
 
-bench: $(STAMP)
+# The PyTorch reference needs the optional `bench` group (torch, CPU build).
+$(VENV)/.bench-installed: $(STAMP)
+	$(PY) -m pip install --quiet -c requirements.lock -e '.[dev,bench]'
+	touch $@
+
+bench: $(VENV)/.bench-installed
 	$(PY) -m benchmarks.run $(ARGS)
 
 # Build the corl2017 TFDS dataset (array_record) from a folder of CoRL2017 HDF5 files.

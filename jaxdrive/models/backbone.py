@@ -33,7 +33,7 @@ def output_hw(image_hw):
 def init(key, in_channels=3):
     keys = jax.random.split(key, len(LAYERS))
     params, c = [], in_channels
-    for k, (kernel, _, out) in zip(keys, LAYERS):
+    for k, (kernel, _, out) in zip(keys, LAYERS, strict=False):
         params.append(layers.init_conv(k, kernel, c, out))
         c = out
     return params
@@ -42,6 +42,6 @@ def init(key, in_channels=3):
 def apply(params, images):
     """images [B, H, W, 3] -> features [B, H', W', 64] (26 x 68 for 264 x 600)."""
     x = images
-    for p, (_, stride, _) in zip(params, LAYERS):
+    for p, (_, stride, _) in zip(params, LAYERS, strict=False):
         x = jax.nn.relu(layers.conv(p, x, stride))
     return x

@@ -10,7 +10,7 @@ def init(key, num_heads, in_features, hidden_sizes):
     keys = jax.random.split(key, len(sizes) - 1)
     return [
         layers.init_stacked_dense(k, num_heads, n_in, n_out, scale="he" if i < len(keys) - 1 else "lecun")
-        for i, (k, n_in, n_out) in enumerate(zip(keys, sizes[:-1], sizes[1:]))
+        for i, (k, n_in, n_out) in enumerate(zip(keys, sizes[:-1], sizes[1:], strict=False))
     ]
 
 
