@@ -43,8 +43,11 @@ def test_8_devices_match_1_device(corl2017_folder, tmp_path):
     assert len(losses_1) == len(losses_8) == 20
     np.testing.assert_allclose(losses_8, losses_1, rtol=2e-4, atol=1e-6)
     p1, p8 = _params(one), _params(eight)
+    # Summation order differs across devices (float rounding); Adam divides each
+    # update by sqrt(v), so where gradients are tiny a parameter can move by up to
+    # about one learning rate (1e-4) differently: that is the absolute tolerance.
     for k in p1:
-        np.testing.assert_allclose(p8[k], p1[k], rtol=1e-3, atol=2e-5)
+        np.testing.assert_allclose(p8[k], p1[k], rtol=1e-3, atol=1e-4)
 
 
 def test_batch_that_does_not_divide_is_a_clear_error(corl2017_folder, tmp_path):
