@@ -9,7 +9,6 @@ Orbax writes each step to a temporary directory and renames it when complete,
 so a kill mid-save leaves the previous checkpoint intact.
 """
 
-import json
 from pathlib import Path
 
 import jax
@@ -109,7 +108,3 @@ def restore(mngr, abstract_state, step=None):
             "is it a checkpoint of another model variant or a damaged directory?"
         ) from e
     return restored["state"], restored["data"], step
-
-
-def write_json(path, obj):
-    Path(path).write_text(json.dumps(obj, indent=2, sort_keys=True))

@@ -16,7 +16,6 @@ import numpy as np
 from jaxdrive import parallel
 from jaxdrive.models import preprocess
 from jaxdrive.sim import dynamics, env, expert
-from jaxdrive.sim import route as route_lib
 from jaxdrive.sim import scenarios as sim_scenarios
 
 
@@ -112,6 +111,7 @@ def drive(policy, params, scenarios, keys, chunk=50, record=False, shard=True):
 def episode_results(states, ids):
     """Per-episode result dicts (metrics.py) from final states [B] and ids (task, town, weather, index)."""
     s = jax.device_get(states)
+    progress = np.asarray(s.route_progress)  # the simulator's own measure, in [0, 1]
     results = []
     for b, (task, town, weather, index) in enumerate(ids):
         results.append(
@@ -121,7 +121,7 @@ def episode_results(states, ids):
                 "weather": int(weather),
                 "index": int(index),
                 "success": bool(s.reached_goal[b]),
-                "completion": float(np.clip(_progress(s, b), 0.0, 1.0)),
+                "completion": float(progress[b]),
                 "route_length_m": float(s.scenario.route_length[b]),
                 "distance_m": float(s.distance[b]),
                 "steps": int(s.step[b]),
@@ -133,12 +133,6 @@ def episode_results(states, ids):
             }
         )
     return results
-
-
-def _progress(s, b):
-    if s.reached_goal[b]:
-        return 1.0
-    return float(s.route_index[b]) * route_lib.SPACING / max(float(s.scenario.route_length[b]), 1e-6)
 
 
 def build_scenarios(groups):

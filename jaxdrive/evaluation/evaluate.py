@@ -47,9 +47,9 @@ def evaluate(
 
     groups = suites.get_suite(suite, tasks, towns, weathers, episodes)
     results_path = out_dir / "results.json"
-    previous = json.loads(results_path.read_text())["episodes"] if results_path.exists() else []
-    if previous and json.loads(results_path.read_text()).get("step") != step:
-        previous = []  # results of another checkpoint are not merged
+    saved = json.loads(results_path.read_text()) if results_path.exists() else {}
+    # Results of another checkpoint are not merged.
+    previous = saved.get("episodes", []) if saved.get("step") == step else []
     done = {(e["task"], e["town"], e["weather"], e["index"]) for e in previous}
     todo = [i for i in suites.episode_ids(groups) if i not in done]
     policy = closed_loop.model_policy(apply_fn.raw, spec.image_hw)
