@@ -22,7 +22,7 @@ import traceback
 from pathlib import Path
 
 RESULTS = Path(__file__).parent / "results"
-PARTS = ("matmul", "model", "roi", "input", "sim", "eval")
+PARTS = ("matmul", "model", "profile", "roi", "input", "sim", "eval")
 
 
 def _parse(argv=None):
@@ -153,6 +153,14 @@ def table(summary):
         rows.append(("torch reference", f"torch {model['torch']['version']}, "
                      f"{model['torch']['threads']} threads",
                      f"max |steer - jax| {model['torch']['max_abs_steer_diff_vs_jax']:.1e}", ""))
+    prof = _find(summary, "profile", "train") or {}
+    if "by_category" in prof:
+        rows.append((f"train step profile (batch {summary['profile']['batch_size']})",
+                     f"wall {prof['step_wall_ms']:.0f} ms", f"ops busy {prof['ops_busy_ms']:.0f} ms", ""))
+        for cat, v in prof["by_category"].items():
+            rows.append((f"  {cat}", f"{v['ms']:.0f} ms", f"{v['percent']:.1f}%", ""))
+    elif "error" in prof:
+        rows.append(("train step profile", prof["error"], "", ""))
     for name, r in (summary.get("roi") or {}).items():
         rows.append((f"roi pool {name} (batch {summary.get('batch')})",
                      f"fwd {r['forward_ms']:.2f} ms",
@@ -220,6 +228,11 @@ def main(argv=None):
             config, args.batch, args.rounds, args.steps_per_round, with_torch, not args.no_bf16
         )
         _write("model", summary["model"], args.tag)
+    if "profile" in args.only:
+        from benchmarks import profile_step
+
+        summary["profile"] = profile_step.run(config, args.batch)
+        _write("profile", summary["profile"], args.tag)
     if "roi" in args.only:
         summary["roi"] = bench_model.roi_pool_op(bench_model._spec(config), args.batch)
     if "input" in args.only:

@@ -1,11 +1,16 @@
 """The paper's model in PyTorch, parameter for parameter the JAX one (for `make bench` only).
 
 Same backbone (five VALID convs, ReLU), same fixed 48-box RoI max pool with
-torchvision `roi_pool` semantics (bin edges precomputed from the static grid,
-so the pool is slices and maxima), same per-command joint attention and
+torchvision `roi_pool` semantics (bin edges from the static grid, range maxima
+as in the JAX `roi_max_pool_static`), same per-command joint attention and
 stacked Dense 512-128-50-10-1 heads, same one-hot head selection. Regions are
 flattened as (bin_h, bin_w, C) like the JAX model, so `load_jax_params` copies
 a JAX parameter pytree in and the two give the same steering.
+
+It is written to be a fair rival, as a PyTorch user would tune it: the bench
+runs it channels_last (oneDNN's fast convolution layout, x1.6-1.8 over NCHW
+here), and the pool is a few tensor ops with indexed backward kernels (the
+first version, one slice per bin, made training 35% slower).
 
 PyTorch is an optional `bench` dependency; the library never imports this file.
 """
@@ -23,28 +28,79 @@ NUM_HEADS = commands_lib.NUM_HEADS
 
 
 class StaticRoIPool(nn.Module):
-    """RoI max pool over fixed boxes: max along W per distinct range, then along H per box."""
+    """RoI max pool over fixed boxes: the JAX `roi_max_pool_static` algorithm, in PyTorch ops.
+
+    Range maxima by doubling windows (a sparse table), first along W per
+    distinct column range, then along H per (box, bin_h, bin_w): each range
+    [lo, hi) is max(M_k[lo], M_k[hi - 2^k]). Every max is a `max_pool2d`
+    (kernel 2, dilated for the windows; stride 2 over gathered pairs for the
+    lookups), whose backward is one indexed scatter: `torch.maximum` instead
+    costs several masked full-size passes in backward, and one slice per bin
+    hundreds of tiny autograd nodes. Without autograd (inference) the maxima
+    are `torch.maximum`, which is faster there. Both give the same values.
+    """
 
     def __init__(self, boxes_feature, feature_hw, output_size=(4, 4)):
         super().__init__()
         h, w = jax_roi.static_bin_edges(boxes_feature, feature_hw, output_size)
         if (h[..., 1] <= h[..., 0]).any() or (w[..., 1] <= w[..., 0]).any():
             raise ValueError("empty RoI bins are not supported by the static reference pool")
-        self.w_ranges = sorted({tuple(r) for r in w.reshape(-1, 2).tolist()})
-        index = {r: i for i, r in enumerate(self.w_ranges)}
-        self.w_index = [[index[tuple(r)] for r in box] for box in w.tolist()]
-        self.h_ranges = h.tolist()
+        r, bins_h, bins_w = len(h), output_size[0], output_size[1]
+        w_ranges, w_index = np.unique(w.reshape(-1, 2), axis=0, return_inverse=True)
+        self.n_cols = len(w_ranges)
+        self.w_plan = self._plan(w_ranges[:, 0], w_ranges[:, 1])
+        lo = np.broadcast_to(h[:, :, None, 0], (r, bins_h, bins_w)).ravel()
+        hi = np.broadcast_to(h[:, :, None, 1], (r, bins_h, bins_w)).ravel()
+        qw = np.broadcast_to(w_index.reshape(r, 1, bins_w), (r, bins_h, bins_w)).ravel()
+        self.h_plan = self._plan(lo, hi, offset=qw, stride=self.n_cols)
+        self.shape = (r, bins_h * bins_w)
+
+    @staticmethod
+    def _plan(lo, hi, offset=0, stride=1):
+        """Per table level k: the interleaved lookup pairs (flat indices); and the order to undo grouping."""
+        offset = np.broadcast_to(offset, lo.shape)
+        k = np.floor(np.log2(hi - lo)).astype(np.int64)
+        groups, order, done = [], np.empty(len(lo), np.int64), 0
+        for level in np.unique(k):
+            sel = np.nonzero(k == level)[0]
+            pairs = np.stack([lo[sel], hi[sel] - 2**level], axis=-1) * stride + offset[sel, None]
+            groups.append((int(level), torch.as_tensor(pairs.ravel())))
+            order[sel] = np.arange(done, done + len(sel))
+            done += len(sel)
+        return groups, torch.as_tensor(order), int(k.max())
+
+    @staticmethod
+    def _range_max(x, plan, along_w):
+        """Range maxima of x [B, C, H, W] -> [B, C, H, Q] along W, or [B, C, Q] along H (flat H * W)."""
+        groups, order, max_level = plan
+        dim = 3 if along_w else 2
+        grad = torch.is_grad_enabled()
+        levels = [x]
+        for k in range(max_level):
+            prev, step = levels[-1], 2**k
+            if grad:
+                kernel, dilation = ((1, 2), (1, step)) if along_w else ((2, 1), (step, 1))
+                levels.append(F.max_pool2d(prev, kernel, stride=1, dilation=dilation))
+            else:
+                n = prev.shape[dim]
+                levels.append(torch.maximum(prev.narrow(dim, 0, n - step), prev.narrow(dim, step, n - step)))
+        parts = []
+        for level, pairs in groups:
+            table = levels[level] if along_w else levels[level].flatten(2)
+            picked = table.index_select(dim, pairs.to(x.device))  # [..., 2Q]: (first, second) pairs
+            if grad:
+                parts.append(F.max_pool1d(picked.flatten(0, -2), 2).reshape(*picked.shape[:-1], -1))
+            else:
+                parts.append(picked[..., 0::2].maximum(picked[..., 1::2]))
+        return torch.cat(parts, dim=dim).index_select(dim, order.to(x.device))
 
     def forward(self, x):
         """x [B, C, H, W] -> [B, R, bins_h * bins_w * C], flattened (bin_h, bin_w, C)."""
-        cols = torch.stack([x[..., lo:hi].amax(dim=-1) for lo, hi in self.w_ranges], dim=-1)
-        boxes = []
-        for h_bins, w_idx in zip(self.h_ranges, self.w_index, strict=True):
-            c = cols[..., w_idx]  # [B, C, H, bw]
-            rows = torch.stack([c[:, :, lo:hi].amax(dim=2) for lo, hi in h_bins], dim=2)
-            boxes.append(rows)  # [B, C, bh, bw]
-        pooled = torch.stack(boxes, dim=1)  # [B, R, C, bh, bw]
-        return pooled.permute(0, 1, 3, 4, 2).reshape(x.shape[0], len(boxes), -1)
+        batch, channels = x.shape[:2]
+        cols = self._range_max(x, self.w_plan, along_w=True)  # [B, C, H, Qw]
+        pooled = self._range_max(cols, self.h_plan, along_w=False)  # [B, C, R * bins]
+        r, bins = self.shape
+        return pooled.reshape(batch, channels, r, bins).permute(0, 2, 3, 1).reshape(batch, r, -1)
 
 
 class StackedDense(nn.Module):

@@ -1,0 +1,47 @@
+"""Benchmark helpers behind reported numbers: the per-op profile accounting, the PyTorch reference."""
+
+import numpy as np
+import pytest
+
+from benchmarks import profile_step
+
+
+def test_apportion_splits_overlapping_ops_equally():
+    # a runs 0-4, b runs 2-6: 0-2 a alone, 2-4 shared, 4-6 b alone.
+    share = profile_step.apportion([("a", 0, 4), ("b", 2, 6), ("c", 10, 11)])
+    assert share == {"a": 3.0, "b": 3.0, "c": 1.0}
+    assert sum(share.values()) == 7.0  # busy time, the idle gap 6-10 not counted
+
+
+def test_op_spans_pair_each_op_with_its_end_event():
+    events = [
+        {"ph": "X", "name": "convolution.3", "ts": 10, "dur": 1},
+        {"ph": "X", "name": "end: convolution.3", "ts": 40, "dur": 2},
+        {"ph": "X", "name": "$python_frame", "ts": 0, "dur": 100},
+        {"ph": "i", "name": "convolution.3", "ts": 5},
+    ]
+    assert profile_step.op_spans(events) == [("convolution.3", 10, 42)]
+    assert profile_step.category("convolution.3") == "convolution"
+    assert profile_step.category("transpose_copy_fusion.12") == "transpose / copy"
+
+
+def test_torch_reference_pool_equals_the_jax_pool():
+    torch = pytest.importorskip("torch", reason="the PyTorch reference needs the optional 'bench' group")
+    import jax
+    import jax.numpy as jnp
+
+    from benchmarks import torch_reference
+    from jaxdrive.models import roi
+
+    boxes = roi.roi_grid((26, 68))
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((2, 26, 68, 5)).astype(np.float32)
+    want = np.asarray(roi.roi_max_pool_static(jnp.asarray(x), boxes)).reshape(2, len(boxes), -1)
+    pool = torch_reference.StaticRoIPool(boxes, (26, 68))
+    xt = torch.from_numpy(x).permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last)
+    with torch.no_grad():
+        np.testing.assert_array_equal(pool(xt).numpy(), want)
+    xt.requires_grad_()
+    (pool(xt) ** 2).sum().backward()
+    grad = jax.grad(lambda a: (roi.roi_max_pool_static(a, boxes) ** 2).sum())(jnp.asarray(x))
+    np.testing.assert_allclose(xt.grad.permute(0, 2, 3, 1).numpy(), np.asarray(grad), rtol=1e-5, atol=1e-5)
