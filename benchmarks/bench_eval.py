@@ -1,7 +1,12 @@
-"""Closed-loop evaluation speed: the paper's model (264 x 600) driving the smoke suite.
+"""Closed-loop evaluation speed: the paper's model (264 x 600) driving CoRL2017 episodes.
 
-Episodes/s and frames/s of policy + simulator (after compilation), against the
-bare inference images/s of the same model at the same batch.
+A batch of 64 episodes of every task, both towns and all weathers (as `make
+eval` batches them) is driven for a fixed number of steps; frames/s after the
+first (compiling) chunk are compared with the bare inference images/s of the
+same model at the same batch (upsampling included). Writes
+benchmarks/results/eval.json.
+
+    python -m benchmarks.bench_eval
 """
 
 import json
@@ -16,25 +21,31 @@ from jaxdrive.evaluation import closed_loop, evaluate, suites
 RESULTS = Path(__file__).parent / "results" / "eval.json"
 
 
-def run(suite="smoke", episodes_per_group=None):
+def run(batch=64, steps=150, chunk=50):
     config = paper.get_config()
     apply_fn, params = models.create(config, jax.random.PRNGKey(0))
-    groups = suites.get_suite(suite, episodes=episodes_per_group)
+    ids = suites.episode_ids(suites.get_suite("corl2017"))
+    ids = ids[:: max(1, len(ids) // batch)][:batch]  # every task, town and weather
+    groups = evaluate._groups_of(ids)
     scenarios, ids = closed_loop.build_scenarios(groups)
     policy = closed_loop.model_policy(apply_fn.raw, apply_fn.spec.image_hw)
     keys = closed_loop.episode_keys(ids)
-    closed_loop.drive(policy, params, scenarios, keys, chunk=50)  # compile
-    _, _, stats = closed_loop.drive(policy, params, scenarios, keys, chunk=50)
+    _, _, stats = closed_loop.drive(policy, params, scenarios, keys, chunk=chunk, max_steps=steps)
     inference = evaluate.bare_inference_rate(apply_fn, params, len(ids))
+    steady = stats["steady_frames_per_s"]
     result = {
-        "suite": suite,
         "episodes": len(ids),
+        "tasks": sorted({i[0] for i in ids}),
+        "towns": sorted({i[1] for i in ids}),
+        "weathers": sorted({int(i[2]) for i in ids}),
+        "steps": stats["steps"],
         "frames": stats["frames"],
-        "wall_s": stats["wall_s"],
-        "episodes_per_s": len(ids) / stats["wall_s"],
-        "frames_per_s": stats["frames"] / stats["wall_s"],
+        "wall_s_with_compile": stats["wall_s"],
+        "frames_per_s": steady,
         "inference_images_per_s": inference,
-        "closed_loop_vs_inference": stats["frames"] / stats["wall_s"] / inference,
+        "closed_loop_vs_inference": steady / inference,
+        # Episodes end at the goal or at their timeout: this bounds the rate from below.
+        "episodes_per_s_if_all_time_out": steady / float(scenarios.timeout_steps.mean()),
         "device": jax.devices()[0].device_kind,
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
@@ -43,4 +54,7 @@ def run(suite="smoke", episodes_per_group=None):
 
 
 if __name__ == "__main__":
+    from jaxdrive import runtime
+
+    runtime.configure_cpu()
     print(json.dumps(run(), indent=1))

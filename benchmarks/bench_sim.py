@@ -1,7 +1,8 @@
 """Simulator speed: rendered frames/s and environment steps/s, for 1 and 64 episodes.
 
 Times, on whatever device JAX has (all jitted, compilation excluded):
-- render: `env.observe` alone (88 x 200 frames);
+- render: `env.observe_batch` alone (88 x 200 frames), as the closed loop and the
+  collector render; render_vmap: `env.observe` vmapped over the batch;
 - env: `env.step` driven by the expert, with traffic (navigation_dynamic, town1), no rendering;
 - collect: what the collector does per frame (expert + noise + observe + step);
 and estimates the time to collect 100,000 frames at the batch-64 collect rate.
@@ -68,19 +69,31 @@ def _bench(batch):
 
         return jax.lax.scan(body, s, None, length=STEPS)[1]
 
+    def render_scan_batched(s):
+        # The batch rendered with env.observe_batch each step, as the closed loop and the
+        # collector do (on one CPU device: CPU_RENDER_GROUP frames at a time).
+        def body(s, _):
+            frame = env.observe_batch(s)
+            ahead = jnp.stack([jnp.cos(s.heading), jnp.sin(s.heading)], -1)
+            s = s.replace(position=s.position + 0.3 * ahead, step=s.step + 1)
+            return s, frame.astype(jnp.int32).sum()
+
+        return jax.lax.scan(body, s, None, length=STEPS)[1]
+
     def env_scan(s):
         return env.rollout(expert.policy, s, STEPS)[0].position
 
     def collect_scan(s, n):
-        _, _, rgb, targets = collect.drive_chunk(s, n, STEPS)
+        _, _, rgb, targets = collect.batch_chunk(s, n, STEPS)
         return rgb, targets
 
     noises = jax.vmap(collect.noise_init)(keys)
     out = {}
     for name, fn, args in (
-        ("render", jax.jit(jax.vmap(render_scan)), (states,)),
+        ("render_vmap", jax.jit(jax.vmap(render_scan)), (states,)),
+        ("render", jax.jit(render_scan_batched), (states,)),
         ("env", jax.jit(jax.vmap(env_scan)), (states,)),
-        ("collect", jax.jit(jax.vmap(collect_scan)), (states, noises)),
+        ("collect", jax.jit(collect_scan), (states, noises)),
     ):
         dt, compile_s = _timed(fn, *args)
         rate = batch * STEPS / dt

@@ -148,3 +148,14 @@ def test_bfloat16_compute_is_close_to_float32(smoke_config):
     low = apply_bf16(params, images, ALL_COMMANDS[:4])
     assert low["steer"].dtype == jnp.float32
     np.testing.assert_allclose(low["attention"], ref["attention"], atol=0.05)
+
+
+@pytest.mark.parametrize("image_hw", [(264, 600), (176, 400), (264, 400), (100, 230)])
+def test_frames_to_images_equals_bilinear_resize(image_hw):
+    from jaxdrive.models import preprocess
+
+    frames = np.random.default_rng(0).integers(0, 256, (2, 88, 200, 3), dtype=np.uint8)
+    got = preprocess.frames_to_images(jnp.asarray(frames), image_hw)
+    want = jax.image.resize(jnp.asarray(frames, jnp.float32) / 255.0, (2, *image_hw, 3), "bilinear")
+    assert got.shape == want.shape
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=2e-5)

@@ -28,7 +28,7 @@ def model_policy(apply_raw, image_hw):
     """
 
     def policy(params, states):
-        frames = jax.vmap(env.observe)(states)
+        frames = env.observe_batch(states)
         images = preprocess.frames_to_images(frames, image_hw)
         out = apply_raw(params, images, states.command)
         target = jnp.full(out["steer"].shape, dynamics.CRUISE_SPEED)
@@ -67,8 +67,8 @@ def _drive_chunk(policy, params, states, length, record=False):
     return jax.lax.scan(body, states, None, length=length)
 
 
-def drive(policy, params, scenarios, keys, chunk=50, record=False, shard=True):
-    """Drives a batch of episodes to the end.
+def drive(policy, params, scenarios, keys, chunk=50, record=False, shard=True, max_steps=None):
+    """Drives a batch of episodes to the end (or for at most `max_steps` steps, for timing).
 
     scenarios: stacked Scenario [B]; keys: [B] PRNG keys.
     Returns (final states [B], records or None, stats dict with steps and wall time).
@@ -86,7 +86,8 @@ def drive(policy, params, scenarios, keys, chunk=50, record=False, shard=True):
         scenarios, keys = jax.tree.map(lambda x: jnp.asarray(x)[take], (scenarios, keys))
         scenarios, keys = jax.device_put((scenarios, keys), parallel.batch_sharding(mesh))
     states = jax.jit(jax.vmap(env.reset))(keys, scenarios)
-    max_steps = int(np.max(np.asarray(scenarios.timeout_steps)))
+    longest = int(np.max(np.asarray(scenarios.timeout_steps)))
+    max_steps = longest if max_steps is None else min(int(max_steps), longest)
     records, steps, first_chunk_end = [], 0, None
     while steps < max_steps and not bool(jnp.all(states.done)):
         length = min(chunk, max_steps - steps)

@@ -135,10 +135,20 @@ def drive_chunk(state, noise, num_frames, noise_share=NOISE_SHARE, supersample=1
 
 @functools.partial(jax.jit, static_argnames=("num_frames", "noise_share", "supersample"))
 def batch_chunk(states, noises, num_frames, noise_share=NOISE_SHARE, supersample=1):
-    """drive_chunk for a batch of episodes: rgb [B, T, 88, 200, 3], targets [B, T, 28]."""
-    return jax.vmap(lambda s, n: drive_chunk(s, n, num_frames, noise_share, supersample))(
-        states, noises
-    )
+    """drive_chunk for a batch of episodes: rgb [B, T, 88, 200, 3], targets [B, T, 28].
+
+    The same steps as vmapping drive_chunk, with the frames rendered by
+    `env.observe_batch` (faster on CPU).
+    """
+
+    def body(carry, _):
+        s, n = carry
+        frame = env.observe_batch(s, supersample)
+        s, n, row = jax.vmap(lambda s, n: _control(s, n, noise_share))(s, n)
+        return (s, n), (frame, row)
+
+    (states, noises), (rgb, targets) = jax.lax.scan(body, (states, noises), None, length=num_frames)
+    return states, noises, jnp.swapaxes(rgb, 0, 1), jnp.swapaxes(targets, 0, 1)
 
 
 def episode_scenario(town, seed, episode, weathers, frames):

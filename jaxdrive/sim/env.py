@@ -9,6 +9,8 @@ simulator) jit-compiles; nothing here runs Python per step.
 Units: metres, seconds, radians (yaw from +x, counter-clockwise), m/s.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -349,6 +351,24 @@ def observe(state, supersample=1):
     )
     row = jnp.asarray(weather_lib.TABLE)[sc.weather]
     return render.render(world, sc.town, row, cam_xy, state.heading, boxes, state.step, supersample)
+
+
+# Frames rendered per group when a batch is rendered on one CPU device (see observe_batch).
+CPU_RENDER_GROUP = 4
+
+
+def observe_batch(states, supersample=1):
+    """Frames uint8 [B, 88, 200, 3] of a batch of states: `observe` over the batch.
+
+    On one CPU device the batch is rendered CPU_RENDER_GROUP frames at a time
+    (`lax.map` with a batch size), which keeps each frame's per-pixel arrays in
+    cache: x1.3-1.5 over one `vmap` of the whole batch at batch 64. Elsewhere
+    (GPUs, a batch sharded over devices) it is the plain `vmap`. Same frames.
+    """
+    observe_one = functools.partial(observe, supersample=supersample)
+    if jax.default_backend() == "cpu" and jax.device_count() == 1:
+        return jax.lax.map(observe_one, states, batch_size=CPU_RENDER_GROUP)
+    return jax.vmap(observe_one)(states)
 
 
 def rollout(policy, state, num_steps, record=lambda s: None):

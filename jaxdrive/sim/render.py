@@ -34,6 +34,7 @@ PITCH = np.radians(15.0)  # down
 K_STATIC, K_VEHICLES, K_PEDESTRIANS = 20, 6, 6
 RENDER_BOX_FIELDS = world_lib.BOX_FIELDS + 1  # static box fields + yaw (rad)
 _FAR = 1e9
+UNROLL = 2
 
 
 def pixel_to_image(row, col):
@@ -165,14 +166,15 @@ def _safe_inverse(x):
     return 1.0 / jnp.where(jnp.abs(x) < 1e-9, 1e-9, x)
 
 
-def _trace(rays, origin, boxes, num_axis_aligned):
+def _trace(d, origin, boxes, num_axis_aligned):
     """Nearest box hit per ray: (t [P], box index [P], face axis [P]; t = _FAR if none).
 
-    The first num_axis_aligned boxes have no yaw (the static ones): their slab
-    tests reuse the rays' inverse directions, the others rotate the ray first.
+    d: world ray directions (dx, dy, dz), each [P]. The first num_axis_aligned
+    boxes have no yaw (the static ones): their slab tests reuse the rays'
+    inverse directions, the others rotate the ray first.
     """
     ox, oy, oz = origin
-    dx, dy, dz = rays[:, 0], rays[:, 1], rays[:, 2]
+    dx, dy, dz = d
     inv_dx, inv_dy, inv_z = _safe_inverse(dx), _safe_inverse(dy), _safe_inverse(dz)
 
     def slab(carry, b, i, lox, loy, inv_x, inv_y):
@@ -206,24 +208,35 @@ def _trace(rays, origin, boxes, num_axis_aligned):
         inv_y = _safe_inverse(-sb * dx + cb * dy)
         return slab(carry, b, i, lox, loy, inv_x, inv_y), None
 
-    n = rays.shape[0]
+    n = dx.shape[0]
     carry = (jnp.full(n, _FAR, jnp.float32), jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.int32))
     index = jnp.arange(boxes.shape[0])
     k = num_axis_aligned
-    carry, _ = jax.lax.scan(aligned_box, carry, (boxes[:k], index[:k]), unroll=2)
+    carry, _ = jax.lax.scan(aligned_box, carry, (boxes[:k], index[:k]), unroll=UNROLL)
     if boxes.shape[0] > k:
-        carry, _ = jax.lax.scan(rotated_box, carry, (boxes[k:], index[k:]), unroll=2)
+        carry, _ = jax.lax.scan(rotated_box, carry, (boxes[k:], index[k:]), unroll=UNROLL)
     return carry
 
 
-def _sky(w, d):
-    top, horizon = weather_lib.param(w, "sky_top"), weather_lib.param(w, "sky_horizon")
-    g = jnp.clip(d[:, 2], 0.0, 1.0) ** 0.6
-    colour = horizon * (1 - g[:, None]) + top * g[:, None]
-    cos_sun = d @ weather_lib.param(w, "sun_dir")
+# Colours are channel-major, [3, P] (structure of arrays): every per-pixel
+# operation is then a contiguous vector loop, where [P, 3] made XLA CPU stride
+# by 3 (measured: the whole frame x1.9 faster at batch 64).
+
+
+def _col(v):
+    """A weather colour [3] (or a scalar) broadcastable against [3, P]."""
+    return v[:, None] if jnp.ndim(v) == 1 else v
+
+
+def _sky(w, dx, dy, dz):
+    top, horizon = _col(weather_lib.param(w, "sky_top")), _col(weather_lib.param(w, "sky_horizon"))
+    g = jnp.clip(dz, 0.0, 1.0) ** 0.6
+    colour = horizon * (1 - g) + top * g
+    sun = weather_lib.param(w, "sun_dir")
+    cos_sun = dx * sun[0] + dy * sun[1] + dz * sun[2]
     glow = 0.35 * jnp.exp((cos_sun - 1) * 30) + 0.8 * jnp.exp((cos_sun - 1) * 900)
     glow = glow * (1 - weather_lib.param(w, "clouds"))
-    return colour + glow[:, None] * weather_lib.param(w, "light")
+    return colour + glow * _col(weather_lib.param(w, "light"))
 
 
 # Ground class -> (base colour, texture amplitude).
@@ -248,39 +261,50 @@ def ground_lookup(world, town, gx, gy):
 
 
 def _ground_colour(cls, i, j, gx, gy):
-    base = jnp.asarray(_GROUND)[cls]
+    """[3, P] ground colour of ground classes cls [P] at texels (i, j), world points (gx, gy)."""
+    base = jnp.asarray(_GROUND.T)[:, cls]  # [4, P]
     fine = _hash(i // 2, j // 2) - 0.5
     coarse = _hash(i // 12, j // 12, 7) - 0.5
-    colour = base[:, :3] * (1 + base[:, 3:4] * (fine + 0.6 * coarse)[:, None])
+    colour = base[:3] * (1 + base[3] * (fine + 0.6 * coarse))
     # Sidewalk slabs: darker seams every 2 m.
     seam = (jnp.mod(gx, 2.0) < 0.12) | (jnp.mod(gy, 2.0) < 0.12)
-    return jnp.where(((cls == world_lib.SIDEWALK) & seam)[:, None], colour * 0.82, colour)
+    return jnp.where((cls == world_lib.SIDEWALK) & seam, colour * 0.82, colour)
 
 
-def _box_colour(box, axis, hit_local, z, sky_reflection):
-    """Colour of box faces with their detail: windows, car glass and wheels, clothes."""
-    kind, base = box[:, 6], box[:, 7:10]
-    u = jnp.where(axis == 0, hit_local[:, 1], hit_local[:, 0])
+def _box_colour(box, axis, local_x, local_y, z, sky_reflection):
+    """[3, P] colour of box faces with their detail: windows, car glass and wheels, clothes.
+
+    box: the hit box's fields per pixel [RENDER_BOX_FIELDS, P].
+    """
+    kind, base = box[6], box[7:10]
+    u = jnp.where(axis == 0, local_y, local_x)
     side = axis != 2
     window = (
         side
-        & (jnp.mod(u / 3.2 + box[:, 10] * 0.3, 1.0) > 0.28)
-        & (jnp.mod(u / 3.2 + box[:, 10] * 0.3, 1.0) < 0.72)
+        & (jnp.mod(u / 3.2 + box[10] * 0.3, 1.0) > 0.28)
+        & (jnp.mod(u / 3.2 + box[10] * 0.3, 1.0) < 0.72)
         & (jnp.mod((z - 0.6) / 3.0, 1.0) > 0.35)
         & (jnp.mod((z - 0.6) / 3.0, 1.0) < 0.8)
         & (z > 1.5)
-        & (z < box[:, 5] - 0.8)
+        & (z < box[5] - 0.8)
     )
-    glass = jnp.array([0.13, 0.16, 0.2]) + 0.25 * sky_reflection
-    colour = jnp.where(((kind == world_lib.BUILDING) & window)[:, None], glass, base)
+    glass = jnp.array([0.13, 0.16, 0.2])[:, None] + 0.25 * sky_reflection
+    colour = jnp.where((kind == world_lib.BUILDING) & window, glass, base)
     car_glass = (kind == world_lib.VEHICLE) & side & (z > 0.95) & (z < 1.42)
     wheel = (kind == world_lib.VEHICLE) & (z < 0.35)
-    colour = jnp.where(car_glass[:, None], 0.6 * glass, colour)
-    colour = jnp.where(wheel[:, None], jnp.array([0.05, 0.05, 0.05]), colour)
+    colour = jnp.where(car_glass, 0.6 * glass, colour)
+    colour = jnp.where(wheel, _col(jnp.array([0.05, 0.05, 0.05])), colour)
     ped = kind == world_lib.PEDESTRIAN
-    colour = jnp.where((ped & (z > 1.55))[:, None], jnp.array([0.75, 0.6, 0.48]), colour)
-    colour = jnp.where((ped & (z < 0.85))[:, None], jnp.array([0.15, 0.15, 0.28]), colour)
+    colour = jnp.where(ped & (z > 1.55), _col(jnp.array([0.75, 0.6, 0.48])), colour)
+    colour = jnp.where(ped & (z < 0.85), _col(jnp.array([0.15, 0.15, 0.28])), colour)
     return colour
+
+
+@functools.cache
+def _ground_distance(supersample):
+    """Distance to the ground plane along each car-frame ray [P] (_FAR for rays above it)."""
+    up = camera_rays(supersample)[..., 2].reshape(-1)
+    return np.where(up < -1e-6, CAMERA_UP / -np.minimum(up, -1e-6), _FAR).astype(np.float32)
 
 
 def render(
@@ -293,34 +317,25 @@ def render(
     boxes: [K, 12] from scene_boxes, the first num_static of them without yaw;
     step: int32 [] (animates the rain).
     """
-    rays_car = jnp.asarray(camera_rays(supersample)).reshape(-1, 3)
+    rays_car = camera_rays(supersample).reshape(-1, 3)
     c, s = jnp.cos(cam_yaw), jnp.sin(cam_yaw)
-    d = jnp.stack(
-        [
-            rays_car[:, 0] * c - rays_car[:, 1] * s,
-            rays_car[:, 0] * s + rays_car[:, 1] * c,
-            rays_car[:, 2],
-        ],
-        -1,
-    )
+    dx = rays_car[:, 0] * c - rays_car[:, 1] * s
+    dy = rays_car[:, 0] * s + rays_car[:, 1] * c
+    dz = jnp.asarray(rays_car[:, 2])  # the yaw turns rays about z: their z is fixed
     origin = (cam_xy[0], cam_xy[1], jnp.float32(CAMERA_UP))
-    t_box, idx, axis = _trace(d, origin, boxes, min(num_static, boxes.shape[0]))
-    t_ground = jnp.where(d[:, 2] < -1e-6, CAMERA_UP / -d[:, 2], _FAR)
+    t_box, idx, axis = _trace((dx, dy, dz), origin, boxes, min(num_static, boxes.shape[0]))
+    t_ground = jnp.asarray(_ground_distance(supersample))
     w = weather_row
-    light, ambient = weather_lib.param(w, "light"), weather_lib.param(w, "ambient")
+    light, ambient = _col(weather_lib.param(w, "light")), weather_lib.param(w, "ambient")
     sun = weather_lib.param(w, "sun_dir")
     wet = weather_lib.param(w, "wetness")
 
     # Ground.
     tg = jnp.minimum(t_ground, 5e3)  # keeps far texel indices inside int32
-    gx, gy = cam_xy[0] + tg * d[:, 0], cam_xy[1] + tg * d[:, 1]
+    gx, gy = cam_xy[0] + tg * dx, cam_xy[1] + tg * dy
     texel, i, j = ground_lookup(world, town, gx, gy)
     cls = (texel & 15).astype(jnp.int32)
-    ground = (
-        _ground_colour(cls, i, j, gx, gy)
-        * light
-        * (ambient + (1 - ambient) * jnp.maximum(sun[2], 0))
-    )
+    ground = _ground_colour(cls, i, j, gx, gy) * light * (ambient + (1 - ambient) * jnp.maximum(sun[2], 0))
     paved = (
         (cls == world_lib.ROAD)
         | (cls == world_lib.MARKING)
@@ -328,50 +343,51 @@ def render(
         | (cls == world_lib.CURB)
     )
     puddle = jnp.clip((_hash(i // 15, j // 15, 3) - 0.2) * 2.0, 0.0, 1.0)
-    mirrored = d * jnp.array([1.0, 1.0, -1.0])
-    fresnel = (0.15 + 0.85 * (1 - jnp.abs(d[:, 2])) ** 5) * wet * (0.4 + 0.6 * puddle) * paved
-    ground = ground * (1 - 0.4 * wet * paved)[:, None] + fresnel[:, None] * _sky(w, mirrored) * 0.8
+    fresnel = (0.15 + 0.85 * (1 - jnp.abs(dz)) ** 5) * wet * (0.4 + 0.6 * puddle) * paved
+    ground = ground * (1 - 0.4 * wet * paved) + fresnel * _sky(w, dx, dy, -dz) * 0.8
 
-    # Boxes.
-    box = boxes[idx]
-    cb, sb = jnp.cos(box[:, 11]), jnp.sin(box[:, 11])
-    hx, hy = cam_xy[0] + t_box * d[:, 0] - box[:, 0], cam_xy[1] + t_box * d[:, 1] - box[:, 1]
-    local = jnp.stack([cb * hx + sb * hy, -sb * hx + cb * hy], -1)
-    z = CAMERA_UP + t_box * d[:, 2]
-    ld = jnp.stack([cb * d[:, 0] + sb * d[:, 1], -sb * d[:, 0] + cb * d[:, 1]], -1)
-    facing = -jnp.sign(jnp.where(axis == 0, ld[:, 0], ld[:, 1]))
-    normal = jnp.where(
-        (axis == 0)[:, None], jnp.stack([cb, sb, 0 * cb], -1), jnp.stack([-sb, cb, 0 * cb], -1)
-    )
-    normal = jnp.where((axis == 2)[:, None], jnp.array([0.0, 0.0, 1.0]), normal * facing[:, None])
-    lit = ambient + (1 - ambient) * jnp.maximum(normal @ sun, 0)
-    sky_d = _sky(w, d)
-    boxc = _box_colour(box, axis, local, z, sky_d) * light * lit[:, None]
+    # Boxes: the hit box's fields per pixel, [fields, P].
+    box = jnp.take(boxes.T, idx, axis=1)
+    cb, sb = jnp.cos(box[11]), jnp.sin(box[11])
+    hx, hy = cam_xy[0] + t_box * dx - box[0], cam_xy[1] + t_box * dy - box[1]
+    local_x, local_y = cb * hx + sb * hy, -sb * hx + cb * hy
+    z = CAMERA_UP + t_box * dz
+    ldx, ldy = cb * dx + sb * dy, -sb * dx + cb * dy
+    facing = -jnp.sign(jnp.where(axis == 0, ldx, ldy))
+    # The face normal (cb, sb, 0) or (-sb, cb, 0) turned to the camera, or (0, 0, 1) on top.
+    side_dot_sun = jnp.where(axis == 0, cb * sun[0] + sb * sun[1], -sb * sun[0] + cb * sun[1])
+    normal_dot_sun = jnp.where(axis == 2, sun[2], facing * side_dot_sun)
+    lit = ambient + (1 - ambient) * jnp.maximum(normal_dot_sun, 0)
+    sky_d = _sky(w, dx, dy, dz)
+    boxc = _box_colour(box, axis, local_x, local_y, z, sky_d) * light * lit
 
     hit_box = t_box < t_ground
     t = jnp.minimum(t_box, t_ground)
-    colour = jnp.where(hit_box[:, None], boxc, ground)
+    colour = jnp.where(hit_box, boxc, ground)
     haze = 1 - jnp.exp(-t / weather_lib.param(w, "haze_distance"))
-    colour = colour * (1 - haze[:, None]) + weather_lib.param(w, "haze") * haze[:, None]
-    colour = jnp.where((t >= _FAR)[:, None], sky_d, colour)
-    grey = colour.mean(-1, keepdims=True)
+    colour = colour * (1 - haze) + _col(weather_lib.param(w, "haze")) * haze
+    colour = jnp.where(t >= _FAR, sky_d, colour)
+    grey = colour.mean(0)
     colour = colour + 0.3 * weather_lib.param(w, "clouds") * (grey - colour)
 
     h, wd = OUT_H * supersample, OUT_W * supersample
-    colour = colour.reshape(h, wd, 3)
+    colour = colour.reshape(3, h, wd)
     if supersample > 1:
-        colour = colour.reshape(OUT_H, supersample, OUT_W, supersample, 3).mean((1, 3))
+        colour = colour.reshape(3, OUT_H, supersample, OUT_W, supersample).mean((2, 4))
     colour = _rain(colour, weather_lib.param(w, "rain"), step)
-    return (jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8)
+    return jnp.transpose((jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8), (1, 2, 0))
 
 
 def _rain(colour, rain, step):
-    """Falling streaks (6 rows long, moving 9 rows a step) and sensor noise, scaled by rain."""
+    """Falling streaks (6 rows long, moving 9 rows a step) and sensor noise, scaled by rain.
+
+    colour: [3, 88, 200].
+    """
     r = jnp.arange(OUT_H)[:, None]
     c = jnp.arange(OUT_W)[None, :]
     streak = _hash(c, (r + 9 * step) // 6, 11) < 0.07 * rain
     noise = (_hash(r, c, step + 101) - 0.5) * 0.08 * rain
-    return colour + (0.22 * streak + noise)[..., None]
+    return colour + (0.22 * streak + noise)
 
 
 def ground_classes(world, town, cam_xy, cam_yaw, supersample=1):
