@@ -58,22 +58,13 @@ def _bench(batch):
     # Drive a little first, so the frames and the traffic are typical.
     states, _ = jax.jit(jax.vmap(lambda s: env.rollout(expert.policy, s, 30)))(states)
 
-    def render_scan(s):
+    def render_scan(s, observe):
+        # observe: env.observe (vmapped over the batch outside) or env.observe_batch (the
+        # batch at once, as the closed loop and the collector render it).
         def body(s, _):
-            frame = env.observe(s)
+            frame = observe(s)
             # The camera moves (or XLA would hoist the frame out of the loop) and a
             # checksum of every pixel is kept (or it would skip unused pixels).
-            ahead = jnp.stack([jnp.cos(s.heading), jnp.sin(s.heading)])
-            s = s.replace(position=s.position + 0.3 * ahead, step=s.step + 1)
-            return s, frame.astype(jnp.int32).sum()
-
-        return jax.lax.scan(body, s, None, length=STEPS)[1]
-
-    def render_scan_batched(s):
-        # The batch rendered with env.observe_batch each step, as the closed loop and the
-        # collector do (on one CPU device: CPU_RENDER_GROUP frames at a time).
-        def body(s, _):
-            frame = env.observe_batch(s)
             ahead = jnp.stack([jnp.cos(s.heading), jnp.sin(s.heading)], -1)
             s = s.replace(position=s.position + 0.3 * ahead, step=s.step + 1)
             return s, frame.astype(jnp.int32).sum()
@@ -90,8 +81,8 @@ def _bench(batch):
     noises = jax.vmap(collect.noise_init)(keys)
     out = {}
     for name, fn, args in (
-        ("render_vmap", jax.jit(jax.vmap(render_scan)), (states,)),
-        ("render", jax.jit(render_scan_batched), (states,)),
+        ("render_vmap", jax.jit(jax.vmap(lambda s: render_scan(s, env.observe))), (states,)),
+        ("render", jax.jit(lambda s: render_scan(s, env.observe_batch)), (states,)),
         ("env", jax.jit(jax.vmap(env_scan)), (states,)),
         ("collect", jax.jit(collect_scan), (states, noises)),
     ):

@@ -57,17 +57,11 @@ class StaticRoIPool(nn.Module):
 
     @staticmethod
     def _plan(lo, hi, offset=0, stride=1):
-        """Per table level k: the interleaved lookup pairs (flat indices); and the order to undo grouping."""
-        offset = np.broadcast_to(offset, lo.shape)
-        k = np.floor(np.log2(hi - lo)).astype(np.int64)
-        groups, order, done = [], np.empty(len(lo), np.int64), 0
-        for level in np.unique(k):
-            sel = np.nonzero(k == level)[0]
-            pairs = np.stack([lo[sel], hi[sel] - 2**level], axis=-1) * stride + offset[sel, None]
-            groups.append((int(level), torch.as_tensor(pairs.ravel())))
-            order[sel] = np.arange(done, done + len(sel))
-            done += len(sel)
-        return groups, torch.as_tensor(order), int(k.max())
+        """The JAX pool's lookups (`roi.range_max_plan`), each group's pairs interleaved."""
+        groups, order = jax_roi.range_max_plan(lo, hi, stride, offset)
+        pairs = [(level, torch.as_tensor(np.stack([first, second], -1).ravel()))
+                 for level, first, second in groups]  # fmt: skip
+        return pairs, torch.as_tensor(order), max(level for level, _, _ in groups)
 
     @staticmethod
     def _range_max(x, plan, along_w):

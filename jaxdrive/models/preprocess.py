@@ -33,7 +33,10 @@ def upsample_bilinear(x, factor, axis):
     `jax.image.resize` does.
     """
     n = x.shape[axis]
-    take = lambda lo, hi: jax.lax.slice_in_dim(x, lo, hi, axis=axis)  # noqa: E731
+
+    def take(lo, hi):
+        return jax.lax.slice_in_dim(x, lo, hi, axis=axis)
+
     prev = jnp.concatenate([take(0, 1), take(0, n - 1)], axis=axis)
     nxt = jnp.concatenate([take(1, n), take(n - 1, n)], axis=axis)
     outs = []

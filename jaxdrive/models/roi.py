@@ -207,23 +207,36 @@ def _static_range_max(levels, lo, hi, axis, stride=1, offset=0):
     With `stride` and `offset` (int [Q]) the table is read at i * stride + offset
     (a [rows * columns] flattened table, one column per query).
     """
-    offset = np.broadcast_to(offset, lo.shape)
-    k = np.floor(np.log2(hi - lo)).astype(np.int64)
-    parts, order = [], np.empty(len(lo), np.int64)
-    done = 0
-    for level in np.unique(k):
-        sel = np.nonzero(k == level)[0]
-        table = levels[level]
-        first = lo[sel] * stride + offset[sel]
-        second = (hi[sel] - 2**level) * stride + offset[sel]
-        parts.append(jnp.maximum(jnp.take(table, first, axis=axis),
-                                 jnp.take(table, second, axis=axis)))  # fmt: skip
-        order[sel] = np.arange(done, done + len(sel))
-        done += len(sel)
+    groups, order = range_max_plan(lo, hi, stride, offset)
+    parts = [jnp.maximum(jnp.take(levels[level], first, axis=axis),
+                         jnp.take(levels[level], second, axis=axis))
+             for level, first, second in groups]  # fmt: skip
     out = jnp.concatenate(parts, axis=axis) if len(parts) > 1 else parts[0]
     if (order != np.arange(len(order))).any():
         out = jnp.take(out, order, axis=axis)
     return out
+
+
+def range_max_plan(lo, hi, stride=1, offset=0):
+    """The lookups of static range maxima [lo, hi) (int [Q], hi > lo) in a doubling-window table.
+
+    Range q is max(M_k[lo], M_k[hi - 2^k]), k = floor(log2(hi - lo)); the
+    queries are grouped by k. Returns ([(k, first [n], second [n])] with the
+    table indices i * stride + offset, and `order` [Q]: where each query lands
+    in the concatenated groups, to put them back in order). Shared with the
+    PyTorch reference of `make bench`.
+    """
+    offset = np.broadcast_to(offset, lo.shape)
+    k = np.floor(np.log2(hi - lo)).astype(np.int64)
+    groups, order, done = [], np.empty(len(lo), np.int64), 0
+    for level in np.unique(k):
+        sel = np.nonzero(k == level)[0]
+        first = lo[sel] * stride + offset[sel]
+        second = (hi[sel] - 2**level) * stride + offset[sel]
+        groups.append((int(level), first, second))
+        order[sel] = np.arange(done, done + len(sel))
+        done += len(sel)
+    return groups, order
 
 
 def roi_max_pool_static(features, boxes, output_size=(4, 4)):

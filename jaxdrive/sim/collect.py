@@ -120,25 +120,12 @@ def _control(s, n, noise_share):
     return env.step(s, applied, target), n, row
 
 
-def drive_chunk(state, noise, num_frames, noise_share=NOISE_SHARE, supersample=1):
-    """num_frames expert steps with noise: (state, noise, rgb [T, 88, 200, 3], targets [T, 28])."""
-
-    def body(carry, _):
-        s, n = carry
-        frame = env.observe(s, supersample)
-        s, n, row = _control(s, n, noise_share)
-        return (s, n), (frame, row)
-
-    (state, noise), (rgb, targets) = jax.lax.scan(body, (state, noise), None, length=num_frames)
-    return state, noise, rgb, targets
-
-
 @functools.partial(jax.jit, static_argnames=("num_frames", "noise_share", "supersample"))
 def batch_chunk(states, noises, num_frames, noise_share=NOISE_SHARE, supersample=1):
-    """drive_chunk for a batch of episodes: rgb [B, T, 88, 200, 3], targets [B, T, 28].
+    """num_frames expert steps with noise for a batch of episodes.
 
-    The same steps as vmapping drive_chunk, with the frames rendered by
-    `env.observe_batch` (faster on CPU).
+    Returns (states, noises, rgb [B, T, 88, 200, 3], targets [B, T, 28]); the
+    frames are rendered by `env.observe_batch` (faster on CPU than a vmap).
     """
 
     def body(carry, _):

@@ -34,7 +34,6 @@ PITCH = np.radians(15.0)  # down
 K_STATIC, K_VEHICLES, K_PEDESTRIANS = 20, 6, 6
 RENDER_BOX_FIELDS = world_lib.BOX_FIELDS + 1  # static box fields + yaw (rad)
 _FAR = 1e9
-UNROLL = 2
 
 
 def pixel_to_image(row, col):
@@ -212,9 +211,9 @@ def _trace(d, origin, boxes, num_axis_aligned):
     carry = (jnp.full(n, _FAR, jnp.float32), jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.int32))
     index = jnp.arange(boxes.shape[0])
     k = num_axis_aligned
-    carry, _ = jax.lax.scan(aligned_box, carry, (boxes[:k], index[:k]), unroll=UNROLL)
+    carry, _ = jax.lax.scan(aligned_box, carry, (boxes[:k], index[:k]), unroll=2)
     if boxes.shape[0] > k:
-        carry, _ = jax.lax.scan(rotated_box, carry, (boxes[k:], index[k:]), unroll=UNROLL)
+        carry, _ = jax.lax.scan(rotated_box, carry, (boxes[k:], index[k:]), unroll=2)
     return carry
 
 
@@ -300,6 +299,15 @@ def _box_colour(box, axis, local_x, local_y, z, sky_reflection):
     return colour
 
 
+def _world_rays(cam_yaw, supersample):
+    """Camera rays in the world, (dx, dy, dz) each [P]: the car-frame rays turned by the yaw."""
+    rays_car = camera_rays(supersample).reshape(-1, 3)
+    c, s = jnp.cos(cam_yaw), jnp.sin(cam_yaw)
+    dx = rays_car[:, 0] * c - rays_car[:, 1] * s
+    dy = rays_car[:, 0] * s + rays_car[:, 1] * c
+    return dx, dy, jnp.asarray(rays_car[:, 2])  # a turn about z leaves z as it is
+
+
 @functools.cache
 def _ground_distance(supersample):
     """Distance to the ground plane along each car-frame ray [P] (_FAR for rays above it)."""
@@ -317,11 +325,7 @@ def render(
     boxes: [K, 12] from scene_boxes, the first num_static of them without yaw;
     step: int32 [] (animates the rain).
     """
-    rays_car = camera_rays(supersample).reshape(-1, 3)
-    c, s = jnp.cos(cam_yaw), jnp.sin(cam_yaw)
-    dx = rays_car[:, 0] * c - rays_car[:, 1] * s
-    dy = rays_car[:, 0] * s + rays_car[:, 1] * c
-    dz = jnp.asarray(rays_car[:, 2])  # the yaw turns rays about z: their z is fixed
+    dx, dy, dz = _world_rays(cam_yaw, supersample)
     origin = (cam_xy[0], cam_xy[1], jnp.float32(CAMERA_UP))
     t_box, idx, axis = _trace((dx, dy, dz), origin, boxes, min(num_static, boxes.shape[0]))
     t_ground = jnp.asarray(_ground_distance(supersample))
@@ -392,11 +396,8 @@ def _rain(colour, rain, step):
 
 def ground_classes(world, town, cam_xy, cam_yaw, supersample=1):
     """Ground class per pixel int32 [88 s, 200 s], -1 for sky: for checking the geometry."""
-    rays_car = jnp.asarray(camera_rays(supersample)).reshape(-1, 3)
-    c, s = jnp.cos(cam_yaw), jnp.sin(cam_yaw)
-    dx = rays_car[:, 0] * c - rays_car[:, 1] * s
-    dy = rays_car[:, 0] * s + rays_car[:, 1] * c
-    t = jnp.where(rays_car[:, 2] < -1e-6, CAMERA_UP / -rays_car[:, 2], _FAR)
+    dx, dy, _ = _world_rays(cam_yaw, supersample)
+    t = jnp.asarray(_ground_distance(supersample))
     tg = jnp.minimum(t, 5e3)
     texel, _, _ = ground_lookup(world, town, cam_xy[0] + tg * dx, cam_xy[1] + tg * dy)
     cls = jnp.where(t < _FAR, (texel & 15).astype(jnp.int32), -1)

@@ -84,24 +84,11 @@ class _Canvas:
 
 def _paint_roads(town, cv):
     nodes = town.nodes
-    for u, v in town.edges:
-        d, length = town.direction(u, v), town.length(u, v)
-        cv.road_frame_rect(
-            nodes[u],
-            d,
-            (-town_lib.SIDEWALK_OUTER, length + town_lib.SIDEWALK_OUTER),
-            (-town_lib.SIDEWALK_OUTER, town_lib.SIDEWALK_OUTER),
-            SIDEWALK,
-        )
-    for u, v in town.edges:
-        d, length = town.direction(u, v), town.length(u, v)
-        cv.road_frame_rect(
-            nodes[u],
-            d,
-            (-town_lib.ROAD_HALF, length + town_lib.ROAD_HALF),
-            (-town_lib.ROAD_HALF, town_lib.ROAD_HALF),
-            ROAD,
-        )
+    # Every edge's sidewalk band first, then every road on top of them.
+    for half, layer in ((town_lib.SIDEWALK_OUTER, SIDEWALK), (town_lib.ROAD_HALF, ROAD)):
+        for u, v in town.edges:
+            d, length = town.direction(u, v), town.length(u, v)
+            cv.road_frame_rect(nodes[u], d, (-half, length + half), (-half, half), layer)
     # Rounded curbs where two roads meet at a right angle, so turning cars have room.
     r = town_lib.PASSAGE - town_lib.ROAD_HALF
     for n, centre in enumerate(nodes):
