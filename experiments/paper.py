@@ -51,9 +51,35 @@ def get_config(arg=None):
     c.data.sim.frames_per_file = 200
     c.data.sim.batch_episodes = 8
     c.data.sim.seed = 0
+    # 'random': random walks over the town's lanes; 'coverage': every junction
+    # turn (left, right, straight) and every corner of the town, in each weather,
+    # on routes that are never the benchmark's own start/goal pairs.
+    c.data.sim.routes = "random"
+    c.data.sim.noise_share = 0.2  # share of the time with CIL steering noise injected
+
+    # DAgger (Ross et al. 2011): after training, the model drives while the
+    # expert labels every state it visits; the labelled frames join the data
+    # and training goes on. rounds=0 (the paper) turns it off.
+    c.dagger = ml_collections.ConfigDict()
+    c.dagger.rounds = 0
+    c.dagger.episodes_per_round = 48
+    c.dagger.frames_per_episode = 400
+    # Share of the steps the expert drives in round 1 (0: the model alone);
+    # multiplied by expert_share_decay every further round.
+    c.dagger.expert_share = 0.5
+    c.dagger.expert_share_decay = 0.5
+    # The expert also takes over while the car is this far (m) off its lane
+    # centre, so a round records recoveries rather than crashes.
+    c.dagger.takeover_distance = 2.0
+    c.dagger.steps_per_round = 500
 
     c.batch_size = 64
     c.learning_rate = 1e-4
+    # 'constant' (the paper) or 'warmup_cosine': linear warm-up over warmup_steps,
+    # then cosine decay to learning_rate * final_lr_fraction at the last step.
+    c.lr_schedule = "constant"
+    c.warmup_steps = 0
+    c.final_lr_fraction = 0.0
     c.num_epochs = 20
     c.num_train_steps = -1  # > 0 overrides num_epochs
     c.log_every_steps = 50
