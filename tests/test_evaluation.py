@@ -51,6 +51,69 @@ def test_unknown_suite_and_filters_are_clear_errors():
         suites.get_suite("corl2017", weathers=[2])
 
 
+def test_continuous_batching_gives_each_episode_its_result_alone():
+    """Three slots for seven episodes, short and long: refills mid-run change no episode's result."""
+    ids = [
+        ("navigation_dynamic", "town1", 1, 0),
+        ("straight", "town2", 14, 18),
+        ("straight", "town1", 1, 2),
+        ("one_turn", "town1", 3, 20),
+        ("navigation", "town2", 4, 1),
+        ("straight", "town1", 6, 5),
+        ("one_turn", "town2", 8, 3),
+    ]
+    scenarios = [suites.episode_scenario(i) for i in ids]
+    keys = closed_loop.episode_keys(ids)
+    policy = closed_loop.expert_policy()
+    results, stats = closed_loop.drive_continuous(policy, None, ids, scenarios, keys, slots=3, chunk=40)
+    assert stats["slots"] == 3 and stats["frames"] == sum(r["steps"] for r in results)
+    alone = []
+    for i, episode in enumerate(ids):
+        one = jax.tree.map(lambda x: jnp.asarray(x)[None], scenarios[i])
+        states, _, _ = closed_loop.drive(policy, None, one, keys[i : i + 1], shard=False)
+        alone += closed_loop.episode_results(states, [episode])
+    assert results == alone
+    steps = [r["steps"] for r in results]
+    assert max(steps) > 3 * min(steps)  # the mix of lengths that makes slots refill unevenly
+    assert all(r["success"] for r in results)
+
+
+def test_random_suite_is_a_function_of_its_seed_and_avoids_the_benchmark_pairs():
+    groups = suites.get_suite("random", towns=["town2"], weathers=[1, 4], episodes=3)
+    ids = suites.episode_ids(groups)
+    assert len(ids) == 6 and {i[0] for i in ids} == {suites.RANDOM}
+
+    def routes(seed):
+        return [np.asarray(suites.episode_scenario(i, seed).route_xy) for i in ids]
+
+    first, again, other = routes(1), routes(1), routes(2)
+    assert all(np.array_equal(a, b) for a, b in zip(first, again, strict=True))
+    assert not any(np.array_equal(a, b) for a, b in zip(first, other, strict=True))
+    assert np.array_equal(first[0], first[3])  # route i is the same under every weather
+    one = suites.episode_scenario(ids[0], 1)
+    assert one.vehicle_active.sum() == sim_scenarios.TRAFFIC["town2"][0]
+    assert one.vehicle_active.shape == (sim_scenarios.MAX_VEHICLES,)
+    pairs = sim_scenarios.benchmark_pairs("town2")
+    for seed in range(20):
+        r = sim_scenarios.random_scenario("town2", seed, 1, avoid_benchmark=True)
+        start, goal = np.round(r.route_xy[0], 1), np.round(r.goal, 1)
+        assert not any(np.array_equal(start, p[0][1:]) and np.array_equal(goal, p[1][1:]) for p in pairs)
+
+
+def test_a_random_route_on_a_benchmark_pair_is_drawn_again(monkeypatch):
+    class FirstDrawIsABenchmarkPair:
+        draws = 0
+
+        def __contains__(self, pair):
+            self.draws += 1
+            return self.draws == 1
+
+    plain = sim_scenarios.random_scenario("town1", 5, 1)
+    monkeypatch.setattr(sim_scenarios, "benchmark_pairs", lambda town: FirstDrawIsABenchmarkPair())
+    redrawn = sim_scenarios.random_scenario("town1", 5, 1, avoid_benchmark=True)
+    assert not np.array_equal(plain.route_xy, redrawn.route_xy)
+
+
 def test_expert_succeeds_on_smoke():
     results = _drive(closed_loop.expert_policy(), suites.get_suite("smoke"))
     assert all(r["success"] for r in results)

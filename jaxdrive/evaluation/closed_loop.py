@@ -1,8 +1,12 @@
 """The closed loop: policy + simulator, jit-compiled, vmapped over episodes, scanned over time.
 
 Episodes of every task, weather and town run together in one batch. The scan
-runs in chunks of `chunk` steps and stops when every episode is done (goal
-reached or timed out): Python runs once per chunk, never per step.
+runs in chunks of `chunk` steps: Python runs once per chunk, never per step.
+`drive_continuous` (the benchmark) keeps a fixed number of slots busy: after
+each chunk, the slots whose episode is done (goal reached or timed out) take
+the next waiting episodes, so shapes never change (one compilation for every
+task, town and weather) and no slot idles for more than one chunk. `drive`
+drives one batch to its end (and can record it, for the explanation GIFs).
 """
 
 import functools
@@ -14,9 +18,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import parallel
+from jaxdrive.evaluation import suites
 from jaxdrive.models import preprocess
 from jaxdrive.sim import dynamics, env, expert
 from jaxdrive.sim import scenarios as sim_scenarios
+
+# Steps between refills: a finished slot idles for half a chunk on average,
+# 12 steps against the 400-1,800 of a benchmark episode (1-3 %), while the
+# host's work per chunk (a small read-back and the refills) stays below 1 %.
+CHUNK = 25
 
 
 def model_policy(apply_raw, image_hw):
@@ -109,42 +119,121 @@ def drive(policy, params, scenarios, keys, chunk=50, record=False, shard=True, m
     return states, (records if record else None), stats
 
 
+@jax.jit
+def _outcome(states):
+    """What a result reads from states [B]: a few numbers per episode, not the scenarios."""
+    return {
+        "done": states.done,
+        "success": states.reached_goal,
+        "completion": states.route_progress,  # the simulator's own measure, in [0, 1]
+        "route_length_m": states.scenario.route_length,
+        "distance_m": states.distance,
+        "steps": states.step,
+        "collision_pedestrian": states.collisions_pedestrian,
+        "collision_vehicle": states.collisions_vehicle,
+        "collision_other": states.collisions_other,
+        "offroad": states.offroad_events,
+        "opposite_lane": states.opposite_events,
+    }
+
+
+def _result(outcome, b, episode):
+    task, town, weather, index = episode
+    result = {"task": task, "town": town, "weather": int(weather), "index": int(index)}
+    for name, values in outcome.items():
+        if name != "done":
+            result[name] = values[b].item()
+    return result
+
+
 def episode_results(states, ids):
     """Per-episode result dicts (metrics.py) from final states [B] and ids (task, town, weather, index)."""
-    s = jax.device_get(states)
-    progress = np.asarray(s.route_progress)  # the simulator's own measure, in [0, 1]
-    results = []
-    for b, (task, town, weather, index) in enumerate(ids):
-        results.append(
-            {
-                "task": task,
-                "town": town,
-                "weather": int(weather),
-                "index": int(index),
-                "success": bool(s.reached_goal[b]),
-                "completion": float(progress[b]),
-                "route_length_m": float(s.scenario.route_length[b]),
-                "distance_m": float(s.distance[b]),
-                "steps": int(s.step[b]),
-                "collision_pedestrian": int(s.collisions_pedestrian[b]),
-                "collision_vehicle": int(s.collisions_vehicle[b]),
-                "collision_other": int(s.collisions_other[b]),
-                "offroad": int(s.offroad_events[b]),
-                "opposite_lane": int(s.opposite_events[b]),
-            }
-        )
-    return results
+    outcome = jax.device_get(_outcome(states))
+    return [_result(outcome, b, episode) for b, episode in enumerate(ids)]
 
 
-def build_scenarios(groups):
+def build_scenarios(groups, seed=0):
     """(stacked scenarios [N], ids [(task, town, weather, index)]) for suite groups."""
-    batches, ids = [], []
-    for g in groups:
-        group = sim_scenarios.benchmark(g.task, g.town, g.weather, num=max(g.indices) + 1)
-        take = np.asarray(g.indices)
-        batches.append(jax.tree.map(lambda x, take=take: x[take], group))
-        ids += [(g.task, g.town, g.weather, i) for i in g.indices]
-    return sim_scenarios.concatenate(batches), ids
+    ids = suites.episode_ids(groups)
+    scenarios = [suites.episode_scenario(i, seed) for i in ids]
+    return jax.tree.map(jnp.asarray, sim_scenarios.stack(scenarios)), ids
+
+
+@jax.jit
+def _reset_slot(states, slot, key, scenario):
+    """states [B] with slot `slot` reset to a new episode (same shapes: no recompilation)."""
+    new = env.reset(key, scenario)
+    take = jnp.arange(states.step.shape[0]) == slot
+    return jax.tree.map(
+        lambda old, n: jnp.where(take.reshape(-1, *([1] * n.ndim)), n[None], old), states, new
+    )
+
+
+def drive_continuous(
+    policy, params, ids, scenarios, keys, slots=64, chunk=CHUNK, shard=True, on_results=None
+):
+    """Drives episodes with continuous batching; returns (results in the order of ids, stats).
+
+    scenarios: one Scenario (numpy leaves) per episode; keys [N] PRNG keys.
+    `slots` episodes run at once (fewer if there are fewer episodes; with
+    several devices and shard=True, a multiple of the device count, split
+    across them); episodes start in the order given, so give the longest
+    first. An episode's result is the one it has driven alone: the simulator
+    is deterministic given its key, and a finished episode's state is frozen
+    until its slot is read and refilled. on_results(list of results) is
+    called after each chunk in which episodes finished.
+    stats: episodes, frames (steps driven by the episodes), slot_frames (steps
+    computed, idle slots included), wall_s, steady_frames_per_s (slot frames/s
+    after the first, compiling chunk).
+    """
+    start = time.perf_counter()
+    num = len(ids)
+    if num == 0:
+        return [], {"episodes": 0, "frames": 0, "slot_frames": 0, "wall_s": 0.0, "steady_frames_per_s": None}
+    mesh = parallel.data_mesh()
+    devices = mesh.devices.size if shard else 1
+    slots = -(-min(slots, num) // devices) * devices
+    # Spare slots (fewer episodes than slots) start on a copy of the last episode, never read.
+    first = [min(i, num - 1) for i in range(slots)]
+    batch = jax.tree.map(jnp.asarray, sim_scenarios.stack([scenarios[i] for i in first]))
+    batch_keys = keys[np.asarray(first)]
+    if devices > 1:
+        batch, batch_keys = jax.device_put((batch, batch_keys), parallel.batch_sharding(mesh))
+    states = jax.jit(jax.vmap(env.reset))(batch_keys, batch)
+    running = [i if i < num else None for i in range(slots)]  # episode of each slot
+    waiting = iter(range(slots, num))
+    results = [None] * num
+    chunks, steady_start = 0, None
+    while any(e is not None for e in running):
+        states, _ = _drive_chunk(policy, params, states, chunk)
+        outcome = jax.device_get(_outcome(states))
+        chunks += 1
+        if chunks == 1:  # the first chunk carries the compilation
+            steady_start = time.perf_counter()
+        finished = []
+        for slot, episode in enumerate(running):
+            if episode is None or not outcome["done"][slot]:
+                continue
+            results[episode] = _result(outcome, slot, ids[episode])
+            finished.append(results[episode])
+            running[slot] = next(waiting, None)
+            if running[slot] is not None:
+                new = jax.tree.map(jnp.asarray, scenarios[running[slot]])
+                states = _reset_slot(states, slot, keys[running[slot]], new)
+        if finished and on_results is not None:
+            on_results(finished)
+    end = time.perf_counter()
+    slot_frames = chunks * chunk * slots
+    stats = {
+        "episodes": num,
+        "slots": slots,
+        "chunk": chunk,
+        "frames": int(sum(r["steps"] for r in results)),
+        "slot_frames": slot_frames,
+        "wall_s": end - start,
+        "steady_frames_per_s": ((chunks - 1) * chunk * slots / (end - steady_start) if chunks > 1 else None),
+    }
+    return results, stats
 
 
 def episode_keys(ids, seed=0):

@@ -2,10 +2,12 @@
 
   python -m jaxdrive.main --mode=eval --workdir=DIR [--checkpoint=STEP] [--suite=corl2017]
       [--tasks=straight,one_turn] [--towns=town1] [--weathers=1,3] [--episodes=5]
+  python -m jaxdrive.main --mode=eval --workdir=DIR --suite=random --seed=S --episodes=N
 
 Writes DIR/eval/<suite>/results.{json,csv,md}, offline.json and explanations/.
 Episodes already in results.json are kept and not driven again, so a suite
-can be run in parts (filters) and resumed; the parts merge.
+can be run in parts (filters) and resumed; the parts merge. results.json is
+rewritten as episodes finish, so an interrupted run resumes where it stopped.
 """
 
 import json
@@ -34,8 +36,12 @@ def evaluate(
     offline=True,
     fallback=False,
     out_dir=None,
+    seed=0,
 ):
-    """Evaluates the checkpoint of `workdir`; returns the results summary."""
+    """Evaluates the checkpoint of `workdir`; returns the results summary.
+
+    seed: draws the routes of suite `random` (the other suites are fixed).
+    """
     config, apply_fn, params, step = restore.load_model(workdir, step, fallback=fallback)
     out_dir = Path(out_dir or Path(workdir) / "eval" / suite)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -45,71 +51,80 @@ def evaluate(
     if offline:
         offline_metrics(config, apply_fn, params, out_dir)
 
+    seed = int(seed) if suite == "random" else 0
     groups = suites.get_suite(suite, tasks, towns, weathers, episodes)
     results_path = out_dir / "results.json"
     saved = json.loads(results_path.read_text()) if results_path.exists() else {}
-    # Results of another checkpoint are not merged.
-    previous = saved.get("episodes", []) if saved.get("step") == step else []
+    # Results of another checkpoint (or of other random routes) are not merged.
+    same = saved.get("step") == step and saved.get("seed", 0) == seed
+    previous = saved.get("episodes", []) if same else []
     done = {(e["task"], e["town"], e["weather"], e["index"]) for e in previous}
     todo = [i for i in suites.episode_ids(groups) if i not in done]
     policy = closed_loop.model_policy(apply_fn.raw, spec.image_hw)
-    new, timing = drive_episodes(policy, params, todo, batch_episodes)
-    episodes_all = metrics.merge_episodes(previous, new)
-    timing["inference_images_per_s"] = bare_inference_rate(
-        apply_fn, params, min(batch_episodes, max(len(todo), 1))
-    )
-    if timing["steady_frames_per_s"]:
-        timing["closed_loop_vs_inference"] = timing["steady_frames_per_s"] / timing["inference_images_per_s"]
     extra = {
         "step": step,
+        "seed": seed,
         "workdir": str(workdir),
         "experiment": config.get("name", spec.variant),
-        "timing": timing,
         "device": str(jax.devices()[0].device_kind),
     }
+
+    def save(new):
+        previous[:] = metrics.merge_episodes(previous, new)
+        metrics.write_results(previous, out_dir, spec.variant, suite, extra)
+
+    new, timing = drive_episodes(policy, params, todo, batch_episodes, seed=seed, on_results=save)
+    episodes_all = metrics.merge_episodes(previous, new)
+    timing["inference_images_per_s"] = bare_inference_rate(apply_fn, params, timing.get("slots") or 1)
+    if timing["steady_frames_per_s"]:
+        timing["closed_loop_vs_inference"] = timing["steady_frames_per_s"] / timing["inference_images_per_s"]
+    extra["timing"] = timing
     summary = metrics.write_results(episodes_all, out_dir, spec.variant, suite, extra)
     print((out_dir / "results.md").read_text())
     print(
         f"Drove {len(new)} episodes ({timing['frames']} frames) in {timing['wall_s']:.1f} s: "
         f"{timing['frames_per_s']:.1f} frames/s ({timing['steady_frames_per_s'] or 0:.1f} after "
-        f"compilation); bare inference {timing['inference_images_per_s']:.1f} images/s"
+        f"compilation, slots busy {100 * timing['busy']:.0f}%); "
+        f"bare inference {timing['inference_images_per_s']:.1f} images/s"
     )
 
     if spec.variant != "no_attention":
-        write_explanation_pictures(policy, params, spec, groups, out_dir / "explanations", gifs)
+        write_explanation_pictures(policy, params, spec, groups, out_dir / "explanations", gifs, seed)
     return summary
 
 
-def drive_episodes(policy, params, ids, batch_episodes):
-    """Drives episodes in batches of `batch_episodes` (all tasks, towns, weathers mixed)."""
-    results, frames, start, steady = [], 0, time.perf_counter(), []
-    # Longest first, so each batch's episodes end at about the same time.
-    groups = _groups_of(ids)
-    scenarios, ids = closed_loop.build_scenarios(groups) if groups else (None, [])
-    if ids:
-        order = np.argsort(-np.asarray(scenarios.timeout_steps), kind="stable")
-        scenarios = jax.tree.map(lambda x: x[order], scenarios)
-        ids = [ids[i] for i in order]
-    for lo in range(0, len(ids), batch_episodes):
-        part = ids[lo : lo + batch_episodes]
-        batch = jax.tree.map(lambda x, lo=lo: x[lo : lo + batch_episodes], scenarios)
-        states, _, stats = closed_loop.drive(policy, params, batch, closed_loop.episode_keys(part))
-        results += closed_loop.episode_results(states, part)
-        frames += stats["frames"]
-        if "steady_frames_per_s" in stats:
-            steady.append(stats["steady_frames_per_s"])
-        print(
-            f"  episodes {lo + len(part)}/{len(ids)}: {stats['frames'] / stats['wall_s']:.1f} frames/s",
-            flush=True,
-        )
+def drive_episodes(policy, params, ids, batch_episodes, seed=0, on_results=None, chunk=closed_loop.CHUNK):
+    """Drives episodes `batch_episodes` at a time, continuously batched (all tasks, towns, weathers mixed).
+
+    Returns (results, timing); on_results(finished results) after each chunk
+    in which episodes finished (to save them as the run goes).
+    """
+    start = time.perf_counter()
+    scenarios = [suites.episode_scenario(i, seed) for i in ids]
+    # Longest first: the last episodes to start are short, so the slots finish together.
+    order = sorted(range(len(ids)), key=lambda i: -int(scenarios[i].timeout_steps))
+    ids, scenarios = [ids[i] for i in order], [scenarios[i] for i in order]
+    keys = closed_loop.episode_keys(ids, seed) if ids else None
+    count = [0]
+
+    def progress(finished):
+        count[0] += len(finished)
+        if count[0] // batch_episodes > (count[0] - len(finished)) // batch_episodes or count[0] == len(ids):
+            wall = time.perf_counter() - start
+            print(f"  episodes {count[0]}/{len(ids)} in {wall:.0f} s", flush=True)
+        if on_results is not None:
+            on_results(finished)
+
+    results, stats = closed_loop.drive_continuous(
+        policy, params, ids, scenarios, keys, slots=batch_episodes, chunk=chunk, on_results=progress
+    )
     wall = time.perf_counter() - start
     return results, {
-        "episodes": len(ids),
-        "frames": frames,
+        **stats,
         "wall_s": wall,
-        "frames_per_s": frames / wall if frames else 0.0,
-        # Median over batches of frames/s after each batch's first (compiling) chunk.
-        "steady_frames_per_s": float(np.median(steady)) if steady else None,
+        "frames_per_s": stats["frames"] / wall if stats["frames"] else 0.0,
+        # Share of the computed slot-steps that drove an episode (the rest: finished slots waiting).
+        "busy": stats["frames"] / stats["slot_frames"] if stats["slot_frames"] else 0.0,
     }
 
 
@@ -154,13 +169,14 @@ def offline_metrics(config, apply_fn, params, out_dir):
     return result
 
 
-def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1):
+def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, seed=0):
     """Figure-5 grid of frames from the suite's episodes; GIF + attention NPZ for `gifs` episodes."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     picked = _groups_of(suites.episode_ids(groups)[: max(gifs, 1)])
-    scenarios, ids = closed_loop.build_scenarios(picked)
-    _, records, _ = closed_loop.drive(policy, params, scenarios, closed_loop.episode_keys(ids), record=True)
+    scenarios, ids = closed_loop.build_scenarios(picked, seed)
+    keys = closed_loop.episode_keys(ids, seed)
+    _, records, _ = closed_loop.drive(policy, params, scenarios, keys, record=True)
     # Figure 5: four moments of the first episode, each under all four commands.
     t_idx = np.linspace(0, len(records["frame"]) - 1, 4).astype(int)
     frames = records["frame"][t_idx, 0]

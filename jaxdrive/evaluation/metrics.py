@@ -14,10 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrive.evaluation import paper_results as paper
+from jaxdrive.sim import town as town_lib
+from jaxdrive.sim import weather as weather_lib
 
-TRAIN_TOWN = "town1"
-TRAIN_WEATHERS = (1, 3, 6, 8)
-NEW_WEATHERS = (4, 14)
 INFRACTIONS = ("collision_pedestrian", "collision_vehicle", "collision_other", "offroad", "opposite_lane")
 CSV_FIELDS = (
     "task",
@@ -35,8 +34,8 @@ CSV_FIELDS = (
 
 
 def condition(town, weather):
-    new_town = town != TRAIN_TOWN
-    new_weather = int(weather) not in TRAIN_WEATHERS
+    new_town = town != town_lib.TRAIN_TOWN
+    new_weather = int(weather) not in weather_lib.TRAIN_WEATHERS
     return {
         (False, False): "training",
         (False, True): "new_weather",
@@ -97,12 +96,14 @@ def markdown(summary, variant="attention", suite="corl2017", title=None):
             "| Task | episodes | success % | paper (CARLA) % | route completed % |",
             "| --- | --- | --- | --- | --- |",
         ]
-        for task in paper.TASKS:
+        # The paper's tasks in its order, then any other (the random suite's "random").
+        order = [*paper.TASKS, *sorted(set(tasks) - set(paper.TASKS))]
+        for task in order:
             if task in tasks:
                 t = tasks[task]
-                p = ref[cond][task] if ref else "-"
+                p = ref[cond].get(task, "-") if ref else "-"
                 lines.append(
-                    f"| {paper.TASK_TITLES[task]} | {t['episodes']} | {_fmt(t['success'])} "
+                    f"| {paper.TASK_TITLES.get(task, task)} | {t['episodes']} | {_fmt(t['success'])} "
                     f"| {p} | {_fmt(t['completion'])} |"
                 )
         lines += [
@@ -112,14 +113,16 @@ def markdown(summary, variant="attention", suite="corl2017", title=None):
             "| Task | km | pedestrian | vehicle | other | off-road | opposite lane |",
             "| --- | --- | --- | --- | --- | --- | --- |",
         ]
-        for task in paper.TASKS:
+        for task in order:
             if task in tasks:
                 t = tasks[task]
                 cells = [
                     _fmt(t[f"km_per_{n}"], 2) if t[f"km_per_{n}"] is not None else f"> {t['km']:.2f}"
                     for n in INFRACTIONS
                 ]
-                lines.append(f"| {paper.TASK_TITLES[task]} | {t['km']:.2f} | " + " | ".join(cells) + " |")
+                lines.append(
+                    f"| {paper.TASK_TITLES.get(task, task)} | {t['km']:.2f} | " + " | ".join(cells) + " |"
+                )
         lines.append("")
     return "\n".join(lines)
 

@@ -1,5 +1,10 @@
 """The simulator's functional API: reset(key, scenario), step(state, steer), observe(state).
 
+The car's route is replanned when it leaves it, as CARLA 0.8's planner does:
+once the car is wholly on a lane (past the junction) and far from its route,
+its route becomes the scenario's precomputed shortest route from that lane to
+the goal, so a wrong turn costs time, not the episode.
+
 Everything is a fixed-shape pytree (routes padded to MAX_WAYPOINTS, traffic to
 its counts with `active` masks, town and weather as indices), so an episode is
 a `lax.scan` of `step`, many episodes a `vmap`, and episodes of different
@@ -17,12 +22,15 @@ from flax import struct
 
 from jaxdrive.sim import dynamics, infractions, render, traffic
 from jaxdrive.sim import route as route_lib
+from jaxdrive.sim import town as town_lib
 from jaxdrive.sim import weather as weather_lib
 from jaxdrive.sim import world as world_lib
 
 MAX_WAYPOINTS = 1024  # route waypoints, 1 m apart: routes up to ~1 km
 GOAL_RADIUS = 2.0  # m: the episode succeeds when the car's centre gets this close to the goal
 _TRACK_BACK, _TRACK_AHEAD = 2, 24  # waypoints searched around the last one each step
+OFF_ROUTE = 3.0  # m from the route: farther, on another lane's body, and the car has left its route
+_ALIGNED = 0.7  # cos of the largest angle (45 deg) between car and lane for being on the lane
 
 
 @struct.dataclass
@@ -38,6 +46,11 @@ class Scenario:
     num_waypoints:     int32   []            waypoints before the padding
     goal:              float32 [2]           the goal position (m)
     timeout_steps:     int32   []            route length at 10 km/h + 10 s, in 0.1 s steps
+    lane_route_xy:     float32 [L, R, 2]     shortest route to the goal from lane l's entry
+                                             (route.routes_from_lanes; L = route.MAX_LANES)
+    lane_route_command: int8   [L, R]        its commands
+    lane_route_length: float32 [L]           its length (m)
+    lane_route_waypoints: int32 [L]          its waypoints before the padding
     vehicle_path:      float32 [V, Rv, 2]    other vehicles' lane paths, 1 m apart (m)
     vehicle_active:    bool    [V]
     pedestrian_path:   float32 [P, Rp, 2]    pedestrians' sidewalk paths, 1 m apart (m)
@@ -53,6 +66,10 @@ class Scenario:
     num_waypoints: jax.Array
     goal: jax.Array
     timeout_steps: jax.Array
+    lane_route_xy: jax.Array
+    lane_route_command: jax.Array
+    lane_route_length: jax.Array
+    lane_route_waypoints: jax.Array
     vehicle_path: jax.Array
     vehicle_active: jax.Array
     pedestrian_path: jax.Array
@@ -71,7 +88,9 @@ class State:
     speed:                  float32 []            m/s
     acceleration:           float32 [2]           m/s^2, world frame, over the last step
     steer, throttle, brake: float32 []            last controls (steer [-1, 1], others [0, 1])
-    route_index:            int32   []            nearest route waypoint (progress along the route)
+    route_index:            int32   []            nearest waypoint of the current route
+    route_lane:             int32   []            the current route: -1 the scenario's own,
+                                                  l the route from lane l (after replanning)
     vehicle_s:              float32 [V]           arc length of each vehicle along its path (m)
     vehicle_speed:          float32 [V]           m/s
     pedestrian_s:           float32 [P]           m
@@ -102,6 +121,7 @@ class State:
     throttle: jax.Array
     brake: jax.Array
     route_index: jax.Array
+    route_lane: jax.Array
     vehicle_s: jax.Array
     vehicle_speed: jax.Array
     pedestrian_s: jax.Array
@@ -123,9 +143,10 @@ class State:
     # --- what the benchmark reads ---
     @property
     def command(self):
-        """High-level command code at the car's place on the route (int32 [])."""
-        idx = self.route_index[..., None]
-        return jnp.take_along_axis(self.scenario.route_command, idx, axis=-1)[..., 0]
+        """High-level command code at the car's place on its current route (int32 [])."""
+        if self.step.ndim:
+            return jax.vmap(lambda s: s.command)(self)
+        return current_route(self)[1][self.route_index]
 
     @property
     def distance_to_goal(self):
@@ -134,10 +155,13 @@ class State:
 
     @property
     def route_progress(self):
-        """Fraction of the route completed, [0, 1]."""
-        s = self.route_index.astype(jnp.float32) * route_lib.SPACING
-        done = jnp.where(self.reached_goal, 1.0, s / jnp.maximum(self.scenario.route_length, 1e-6))
-        return jnp.clip(done, 0.0, 1.0)
+        """Fraction of the route completed, [0, 1]: 1 - (current route left) / (original length)."""
+        if self.step.ndim:
+            return jax.vmap(lambda s: s.route_progress)(self)
+        _, _, _, length = current_route(self)
+        left = length - self.route_index.astype(jnp.float32) * route_lib.SPACING
+        done = 1.0 - left / jnp.maximum(self.scenario.route_length, 1e-6)
+        return jnp.clip(jnp.where(self.reached_goal, 1.0, done), 0.0, 1.0)
 
     @property
     def timed_out(self):
@@ -151,6 +175,48 @@ class State:
 
 def _world():
     return world_lib.stacked_world()
+
+
+def current_route(state):
+    """The route the car follows now: (xy [R, 2], command int32 [R], waypoints, length m)."""
+    sc = state.scenario
+    lane = jnp.maximum(state.route_lane, 0)
+    own = state.route_lane < 0
+    return (
+        jnp.where(own, sc.route_xy, sc.lane_route_xy[lane]),
+        jnp.where(own, sc.route_command, sc.lane_route_command[lane].astype(jnp.int32)),
+        jnp.where(own, sc.num_waypoints, sc.lane_route_waypoints[lane]),
+        jnp.where(own, sc.route_length, sc.lane_route_length[lane]),
+    )
+
+
+def _replan(state, position, heading, route_index, gap):
+    """(route_lane, route_index) after the step: the route from the car's lane if it left its own.
+
+    gap: distance (m) from the car to the nearest waypoint of its current route.
+    """
+    sc = state.scenario
+    lanes = route_lib.lane_geometry()
+    start = jnp.asarray(lanes["start"])[sc.town]
+    direction = jnp.asarray(lanes["direction"])[sc.town]
+    length = jnp.asarray(lanes["length"])[sc.town]
+    rel = position - start
+    along = rel[:, 0] * direction[:, 0] + rel[:, 1] * direction[:, 1]
+    across = rel[:, 0] * direction[:, 1] - rel[:, 1] * direction[:, 0]
+    aligned = jnp.cos(heading) * direction[:, 0] + jnp.sin(heading) * direction[:, 1] > _ALIGNED
+    on_lane = (
+        (along >= town_lib.PASSAGE)
+        & (along <= length - town_lib.PASSAGE)
+        & (jnp.abs(across) < town_lib.LANE_WIDTH / 2)
+        & aligned
+    )
+    lane = jnp.argmax(on_lane)
+    leave = (gap > OFF_ROUTE) & on_lane[lane]
+    # The lane's route starts at its entry: its first waypoint, along the lane.
+    entry = jnp.dot(sc.lane_route_xy[lane, 0] - start[lane], direction[lane])
+    index = jnp.round((along[lane] - entry) / route_lib.SPACING).astype(jnp.int32)
+    index = jnp.clip(index, 0, sc.lane_route_waypoints[lane] - 1)
+    return jnp.where(leave, lane, state.route_lane), jnp.where(leave, index, route_index)
 
 
 def reset(key, scenario):
@@ -176,6 +242,7 @@ def reset(key, scenario):
         throttle=zero_f,
         brake=zero_f,
         route_index=zero_i,
+        route_lane=jnp.full((), -1, jnp.int32),
         vehicle_s=jax.random.uniform(kv, (v,), maxval=3.0),
         vehicle_speed=jnp.zeros(v, jnp.float32),
         pedestrian_s=jax.random.uniform(kp, (p,), maxval=5.0),
@@ -194,9 +261,7 @@ def reset(key, scenario):
         reached_goal=jnp.zeros((), bool),
         done=jnp.zeros((), bool),
     )
-    offroad, opposite = infractions.lane_shares(
-        _world(), scenario.town, state.position, state.heading
-    )
+    offroad, opposite = infractions.lane_shares(_world(), scenario.town, state.position, state.heading)
     return state.replace(offroad_share=offroad, opposite_share=opposite)
 
 
@@ -209,10 +274,9 @@ def traffic_poses(state):
 
 
 def ego_lookahead(state):
-    """Points LOOKAHEAD m ahead of the car along its route [K, 2]."""
-    sc = state.scenario
+    """Points LOOKAHEAD m ahead of the car along its current route [K, 2]."""
     s = state.route_index.astype(jnp.float32) * route_lib.SPACING
-    return traffic.lookahead_points(sc.route_xy[None], s[None])[0]
+    return traffic.lookahead_points(current_route(state)[0][None], s[None])[0]
 
 
 def traffic_gaps(state):
@@ -267,10 +331,11 @@ def step(state, steer, target_speed=dynamics.CRUISE_SPEED):
 
     # Progress: the nearest waypoint in a window around the last one (routes never
     # come back this close to themselves).
+    route_xy, _, num_waypoints, _ = current_route(state)
     window = jnp.arange(_TRACK_BACK + _TRACK_AHEAD) + state.route_index - _TRACK_BACK
-    window = jnp.clip(window, 0, sc.num_waypoints - 1)
-    d = jnp.linalg.norm(sc.route_xy[window] - position, axis=-1)
-    route_index = window[jnp.argmin(d)]
+    window = jnp.clip(window, 0, num_waypoints - 1)
+    d = jnp.linalg.norm(route_xy[window] - position, axis=-1)
+    route_lane, route_index = _replan(state, position, heading, window[jnp.argmin(d)], d.min())
 
     new = state.replace(
         step=state.step + 1,
@@ -282,6 +347,7 @@ def step(state, steer, target_speed=dynamics.CRUISE_SPEED):
         throttle=throttle,
         brake=brake,
         route_index=route_index,
+        route_lane=route_lane,
         vehicle_s=vehicle_s,
         vehicle_speed=vehicle_speed,
         pedestrian_s=pedestrian_s,

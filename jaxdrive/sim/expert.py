@@ -1,7 +1,8 @@
-"""The expert autopilot: pure pursuit on the planned route's lane centre, stopping for traffic.
+"""The expert autopilot: pure pursuit on the current route's lane centre, stopping for traffic.
 
-It reads only the simulator state (the route, the car's pose, the other road
-users), so it runs inside the same jitted scan as the simulator. The steering
+It reads only the simulator state (the current route, the car's pose, the
+other road users), so it runs inside the same jitted scan as the simulator
+and, after a wrong turn, follows the replanned route. The steering
 is the pure-pursuit law about the rear axle,
     wheel angle = atan(2 L sin(alpha) / d),
 with d the lookahead distance and alpha the bearing of the lookahead point;
@@ -20,12 +21,11 @@ LOOKAHEAD_TIME = 1.5  # s of travel at the current speed
 
 def steer(state):
     """Expert steering in [-1, 1] (positive right) for one state."""
-    sc = state.scenario
     heading = jnp.stack([jnp.cos(state.heading), jnp.sin(state.heading)])
     rear = state.position - 0.5 * dynamics.WHEELBASE * heading
     d = jnp.clip(LOOKAHEAD_TIME * state.speed, LOOKAHEAD_MIN, LOOKAHEAD_MAX)
     s = state.route_index.astype(jnp.float32) * route_lib.SPACING + d
-    target, _ = traffic.path_pose(sc.route_xy, s)
+    target, _ = traffic.path_pose(env.current_route(state)[0], s)
     v = target - rear
     alpha = jnp.arctan2(v[1], v[0]) - state.heading
     dist = jnp.maximum(jnp.linalg.norm(v), 1e-3)

@@ -9,9 +9,15 @@ before an intersection's passage until its end, follow lane elsewhere
 (corners of a single road are curves to follow, not intersections).
 All of this is numpy, computed once per scenario; the simulator only reads
 the padded arrays.
+
+Replanning (CARLA 0.8's planner): a car that leaves its route is given the
+shortest route from the lane it is on. `routes_from_lanes` plans, for one
+goal, the route from every lane of the town; `lane_geometry` is the table the
+simulator uses to tell which lane the car is on.
 """
 
 import dataclasses
+import functools
 import heapq
 
 import numpy as np
@@ -23,6 +29,7 @@ SPACING = 1.0  # m between waypoints
 COMMAND_LEAD = 12.0  # m before a passage (so ~20 m before the node centre) a command starts
 FOLLOW, LEFT, RIGHT, STRAIGHT = commands_lib.HEAD_TO_COMMAND  # 2, 3, 4, 5
 TURN_COMMAND = {"left": LEFT, "right": RIGHT, "straight": STRAIGHT}
+MAX_LANES = max(2 * len(spec.roads) for spec in town_lib.TOWN_SPECS.values())  # lanes per town, padded
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,14 +173,7 @@ def build(town, lanes, start_s, goal_s):
     for _, kind, inter, b0, b1 in passages:
         if inter:
             command[(at >= b0 - COMMAND_LEAD) & (at <= b1)] = TURN_COMMAND[kind]
-    return Route(
-        xy.astype(np.float32), heading.astype(np.float32), command, length, lanes, passages
-    )
-
-
-def plan_route(town, start_lane, start_s, goal_lane, goal_s):
-    """Plans and builds the shortest route between two lane positions (m along the lanes)."""
-    return build(town, plan(town, start_lane, goal_lane, start_s, goal_s), start_s, goal_s)
+    return Route(xy.astype(np.float32), heading.astype(np.float32), command, length, lanes, passages)
 
 
 def random_lanes(town, rng, start_lane, min_length, start_s=0.0):
@@ -195,3 +195,45 @@ def padded(route, max_waypoints):
     command = route.command[idx].copy()
     command[n:] = FOLLOW
     return route.xy[idx], route.heading[idx], command
+
+
+def lane_s(town, lane, xy):
+    """Metres along lane (u, v) from u's centre of the point xy (its projection on the lane)."""
+    return float((np.asarray(xy, np.float64) - town.nodes[lane[0]]) @ town.direction(*lane))
+
+
+@functools.cache
+def routes_from_lanes(town_name, goal_lane, goal_s):
+    """The shortest route to (goal_lane, goal_s) from each lane's entry, in directed_edges() order.
+
+    A lane's entry is where the passage into it ends (PASSAGE m from its start
+    node): where a car that took a turn is first wholly on the lane.
+    """
+    town = town_lib.get_town(town_name)
+    routes = []
+    for lane in town.directed_edges():
+        entry = town_lib.PASSAGE
+        if lane == goal_lane:
+            entry = max(0.0, min(entry, goal_s - SPACING))
+        routes.append(build(town, plan(town, lane, goal_lane, entry, goal_s), entry, goal_s))
+    return tuple(routes)
+
+
+@functools.cache
+def lane_geometry():
+    """Every town's lanes as arrays [towns, MAX_LANES, ...], padded; lane l is directed_edges()[l].
+
+    start:  float32 [T, L, 2]  lane centre at the start node (m)
+    direction: float32 [T, L, 2]  unit travel direction
+    length: float32 [T, L]     node centre to node centre (m); 0 for padding
+    """
+    towns = [town_lib.get_town(name) for name in town_lib.TOWN_NAMES]
+    start = np.zeros((len(towns), MAX_LANES, 2), np.float32)
+    direction = np.zeros((len(towns), MAX_LANES, 2), np.float32)
+    length = np.zeros((len(towns), MAX_LANES), np.float32)
+    for t, town in enumerate(towns):
+        for i, lane in enumerate(town.directed_edges()):
+            start[t, i] = lane_point(town, lane, 0.0)
+            direction[t, i] = town.direction(*lane)
+            length[t, i] = town.length(*lane)
+    return {"start": start, "direction": direction, "length": length}

@@ -7,6 +7,8 @@ and kept only when the planner's shortest route means what the task says:
   navigation          two turns or more
   navigation_dynamic  the navigation pairs, with traffic (TRAFFIC vehicles and pedestrians)
 Each scenario's timeout is the shortest route's length at 10 km/h plus 10 s.
+A scenario also carries the shortest route to its goal from every lane of the
+town, so the simulator replans when the car leaves its route (env.step).
 `benchmark(task, town, weather)` stacks a task's scenarios for `vmap(env.reset)`.
 """
 
@@ -50,9 +52,7 @@ def timeout_steps(length):
 def _random_pose(town, rng):
     lanes = town.directed_edges()
     lane = lanes[rng.integers(len(lanes))]
-    s = float(
-        np.round(rng.uniform(town_lib.PASSAGE + 2, town.length(*lane) - town_lib.PASSAGE - 2))
-    )
+    s = float(np.round(rng.uniform(town_lib.PASSAGE + 2, town.length(*lane) - town_lib.PASSAGE - 2)))
     return lane, s
 
 
@@ -76,9 +76,7 @@ def benchmark_routes(town_name, task, num=NUM_EPISODES):
             continue
         seen.add(key)
         lanes = route_lib.plan(town, start, goal, s0, s1)
-        turns = sum(
-            route_lib.turn(town, a, b) != "straight" for a, b in zip(lanes, lanes[1:], strict=False)
-        )
+        turns = sum(route_lib.turn(town, a, b) != "straight" for a, b in zip(lanes, lanes[1:], strict=False))
         if _task_of(turns) != kind:
             continue
         r = route_lib.build(town, lanes, s0, s1)
@@ -102,6 +100,7 @@ def make_scenario(
     tid = town_lib.town_id(town_name)
     w = weather_lib.index(weather_number)
     xy, heading, command = route_lib.padded(route, env.MAX_WAYPOINTS)
+    lane_xy, lane_command, lane_length, lane_waypoints = _lane_routes(town_name, route)
 
     def pad(paths, count, length):
         out = np.zeros((count, length, 2), np.float32)
@@ -125,11 +124,39 @@ def make_scenario(
         num_waypoints=np.int32(len(route.xy)),
         goal=route.xy[-1].copy(),
         timeout_steps=np.int32(timeout_steps(route.length)),
+        lane_route_xy=lane_xy,
+        lane_route_command=lane_command,
+        lane_route_length=lane_length,
+        lane_route_waypoints=lane_waypoints,
         vehicle_path=vp,
         vehicle_active=va,
         pedestrian_path=pp,
         pedestrian_active=pa,
     )
+
+
+@functools.cache
+def _lane_routes_of_goal(town_name, goal_lane, goal_s):
+    lanes = route_lib.MAX_LANES
+    xy = np.zeros((lanes, env.MAX_WAYPOINTS, 2), np.float32)
+    command = np.full((lanes, env.MAX_WAYPOINTS), route_lib.FOLLOW, np.int8)
+    length = np.zeros(lanes, np.float32)
+    waypoints = np.ones(lanes, np.int32)
+    for lane, r in enumerate(route_lib.routes_from_lanes(town_name, goal_lane, goal_s)):
+        lane_xy, _, lane_command = route_lib.padded(r, env.MAX_WAYPOINTS)
+        xy[lane], command[lane] = lane_xy, lane_command
+        length[lane], waypoints[lane] = r.length, len(r.xy)
+    for a in (xy, command, length, waypoints):
+        a.flags.writeable = False  # shared by every scenario with this goal
+    return xy, command, length, waypoints
+
+
+def _lane_routes(town_name, route):
+    """(xy [L, R, 2], command int8 [L, R], length [L], waypoints [L]): lane l's route to the goal."""
+    town = town_lib.get_town(town_name)
+    goal_lane = route.lanes[-1]
+    goal_s = round(route_lib.lane_s(town, goal_lane, route.xy[-1]), 3)
+    return _lane_routes_of_goal(town_name, goal_lane, goal_s)
 
 
 def _traffic(town, route, seed, num_vehicles, num_pedestrians):
@@ -140,7 +167,8 @@ def _traffic(town, route, seed, num_vehicles, num_pedestrians):
 
 
 @functools.cache
-def _benchmark_numpy(task, town_name, weather_number, num, max_vehicles, max_pedestrians):
+def _benchmark_numpy(task, town_name, num, max_vehicles, max_pedestrians):
+    """The task's scenarios stacked (numpy leaves), under weather row 0: weathers share the rest."""
     town = town_lib.get_town(town_name)
     scenarios = []
     for i, r in enumerate(benchmark_routes(town_name, task, num)):
@@ -152,7 +180,7 @@ def _benchmark_numpy(task, town_name, weather_number, num, max_vehicles, max_ped
             )
         scenarios.append(
             make_scenario(
-                town_name, r, weather_number, vehicles, pedestrians, max_vehicles, max_pedestrians
+                town_name, r, weather_lib.NUMBERS[0], vehicles, pedestrians, max_vehicles, max_pedestrians
             )
         )
     return stack(scenarios)
@@ -174,10 +202,34 @@ def benchmark(
     """
     _check_task(task)
     town_lib.town_id(town)
-    weather_lib.index(weather)
-    return jax.tree.map(
-        jnp.asarray, _benchmark_numpy(task, town, int(weather), num, max_vehicles, max_pedestrians)
-    )
+    batch = _benchmark_numpy(task, town, num, max_vehicles, max_pedestrians)
+    batch = batch.replace(weather=np.full(num, weather_lib.index(weather), np.int32))
+    return jax.tree.map(jnp.asarray, batch)
+
+
+def benchmark_scenario(task, town, weather, index):
+    """Episode `index` of a task in a town under a weather: one Scenario, numpy leaves."""
+    _check_task(task)
+    town_lib.town_id(town)
+    if not 0 <= index < NUM_EPISODES:
+        raise ValueError(f"episode index {index}; the benchmark has {NUM_EPISODES} per task")
+    batch = _benchmark_numpy(task, town, NUM_EPISODES, MAX_VEHICLES, MAX_PEDESTRIANS)
+    one = jax.tree.map(lambda x: x[index], batch)
+    return one.replace(weather=np.int32(weather_lib.index(weather)))
+
+
+def benchmark_pairs(town_name):
+    """The benchmark's start/goal pairs of a town as ((start lane, x, y), (goal lane, x, y)), in m."""
+    pairs = set()
+    for task in TASKS:
+        for r in benchmark_routes(town_name, task):
+            pairs.add(_pair(r))
+    return frozenset(pairs)
+
+
+def _pair(route):
+    start, goal = np.round(route.xy[0], 1), np.round(route.xy[-1], 1)
+    return (route.lanes[0], *map(float, start)), (route.lanes[-1], *map(float, goal))
 
 
 def stack(scenarios):
@@ -197,10 +249,19 @@ def random_scenario(
     min_length=150.0,
     num_vehicles=MAX_VEHICLES,
     num_pedestrians=MAX_PEDESTRIANS,
+    avoid_benchmark=False,
+    max_vehicles=None,
+    max_pedestrians=None,
 ):
-    """A random route of at least min_length m with traffic, a deterministic function of seed."""
+    """A random route of at least min_length m with traffic, a deterministic function of seed.
+
+    Traffic is padded to (max_vehicles, max_pedestrians), by default its own
+    counts. With avoid_benchmark, a route that would start and end where one of the
+    benchmark's fixed pairs does is drawn again (deterministically).
+    """
     town = town_lib.get_town(town_name)
     rng = np.random.default_rng([town.spec.seed, 99, seed])
+    avoid = benchmark_pairs(town_name) if avoid_benchmark else frozenset()
     while True:
         start, s0 = _random_pose(town, rng)
         lanes = route_lib.random_lanes(town, rng, start, min_length + 40.0, start_s=s0)
@@ -208,17 +269,15 @@ def random_scenario(
             np.round(rng.uniform(town_lib.PASSAGE + 2, town.length(*lanes[-1]) - town_lib.PASSAGE))
         )
         r = route_lib.build(town, lanes, s0, goal_s)
-        if min_length <= r.length and len(r.xy) <= env.MAX_WAYPOINTS:
+        if min_length <= r.length and len(r.xy) <= env.MAX_WAYPOINTS and _pair(r) not in avoid:
             break
-    vehicles, pedestrians = _traffic(
-        town, r, [town.spec.seed, 98, seed], num_vehicles, num_pedestrians
-    )
+    vehicles, pedestrians = _traffic(town, r, [town.spec.seed, 98, seed], num_vehicles, num_pedestrians)
     return make_scenario(
         town_name,
         r,
         weather_number,
         vehicles,
         pedestrians,
-        max(num_vehicles, 0),
-        max(num_pedestrians, 0),
+        max(num_vehicles, 0) if max_vehicles is None else max_vehicles,
+        max(num_pedestrians, 0) if max_pedestrians is None else max_pedestrians,
     )
