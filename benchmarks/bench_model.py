@@ -225,49 +225,6 @@ def bf16_effect(config, batch):
     return out
 
 
-def plain_agreement(config, batch, n=4):
-    """Max |difference| of steer, attention and gradients against the plain formulation.
-
-    The plain formulation is the model as first written: direct lax convs
-    and the generic (traced-box) roi_max_pool. Same parameters, n images.
-    """
-    import jax
-    import jax.numpy as jnp
-
-    from jaxdrive import models, train
-    from jaxdrive.models import layers, roi
-
-    images, command = jnp.asarray(batch["images"][:n]), jnp.asarray(batch["command"][:n])
-    steer = jnp.asarray(batch["steer"][:n])
-
-    def outputs():
-        apply_fn, params = models.create(config, jax.random.PRNGKey(config.seed))
-
-        def loss_fn(p):
-            o = apply_fn.raw(p, images, command)
-            return train.steer_loss(o, steer), o
-
-        (_, o), g = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(params)
-        return jax.device_get((o["steer"], o["attention"], g))
-
-    fast = outputs()
-    saved = layers.SPACE_TO_DEPTH_MIN_CHANNELS, roi.roi_max_pool_static
-    try:
-        layers.SPACE_TO_DEPTH_MIN_CHANNELS, roi.roi_max_pool_static = float("inf"), roi.roi_max_pool
-        plain = outputs()
-    finally:
-        layers.SPACE_TO_DEPTH_MIN_CHANNELS, roi.roi_max_pool_static = saved
-    grad_diff = max(
-        float(np.max(np.abs(a - b)) / (np.max(np.abs(b)) + 1e-30))
-        for a, b in zip(jax.tree.leaves(fast[2]), jax.tree.leaves(plain[2]), strict=True)
-    )
-    return {
-        "steer_max_abs_diff": float(np.max(np.abs(fast[0] - plain[0]))),
-        "attention_max_abs_diff": float(np.max(np.abs(fast[1] - plain[1]))),
-        "grad_max_rel_diff": grad_diff,
-    }
-
-
 def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf16=True):
     """Times JAX (float32, and bfloat16 if asked) and PyTorch; returns a dict of results."""
     import jax
@@ -336,7 +293,6 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
                     )
     if bf16:
         result["bf16_effect"] = bf16_effect(config, batch)
-    result["vs_plain_formulation"] = plain_agreement(config, batch)
     result["jax_device"] = jax.devices()[0].device_kind
     return result
 
@@ -357,18 +313,9 @@ def roi_pool_op(spec, batch_size=64, calls=20):
     h, w = spec.feature_hw
     x = jnp.asarray(np.random.default_rng(0).random((batch_size, h, w, 64), np.float32))
     boxes = spec.boxes_feature
-    out = {}
-    variants = {"generic": lambda f: roi.roi_max_pool(f, boxes, spec.pool_size)}
-    if hasattr(roi, "roi_max_pool_static"):
-        variants["static"] = lambda f: roi.roi_max_pool_static(f, boxes, spec.pool_size)
-    for name, pool in variants.items():
-        fwd = jax.jit(pool)
-        bwd = jax.jit(jax.grad(lambda f, pool=pool: jnp.sum(pool(f) ** 2)))
-        timing.block(fwd(x)), timing.block(bwd(x))
-        tf = timing.summary(timing.time_calls(lambda fwd=fwd: timing.block(fwd(x)), calls), 1)
-        tb = timing.summary(timing.time_calls(lambda bwd=bwd: timing.block(bwd(x)), calls), 1)
-        out[name] = {
-            "forward_ms": tf["median_s"] * 1e3,
-            "forward_backward_ms": tb["median_s"] * 1e3,
-        }
-    return out
+    fwd = jax.jit(lambda f: roi.roi_max_pool(f, boxes, spec.pool_size))
+    bwd = jax.jit(jax.grad(lambda f: jnp.sum(roi.roi_max_pool(f, boxes, spec.pool_size) ** 2)))
+    timing.block(fwd(x)), timing.block(bwd(x))
+    tf = timing.summary(timing.time_calls(lambda: timing.block(fwd(x)), calls), 1)
+    tb = timing.summary(timing.time_calls(lambda: timing.block(bwd(x)), calls), 1)
+    return {"forward_ms": tf["median_s"] * 1e3, "forward_backward_ms": tb["median_s"] * 1e3}

@@ -1,7 +1,7 @@
 """`make bench`: speed of the paper's model and its surroundings, as JSON and a table.
 
     python -m benchmarks.run [--only=model,roi,matmul,input,sim,eval] [--rounds=N]
-                             [--no-torch] [--no-bf16] [--plain-xla]
+                             [--no-torch] [--no-bf16] [--plain-xla] [--tag=NAME]
 
 Writes benchmarks/results/<part>.json and benchmarks/results/summary.json and
 prints one table. JAX runs with `jaxdrive.runtime.configure_cpu()` (the XLA
@@ -35,9 +35,6 @@ def _parse(argv=None):
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch reference")
     p.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 JAX model")
     p.add_argument("--plain-xla", action="store_true", help="XLA defaults, no configure_cpu()")
-    p.add_argument("--plain-model", action="store_true",
-                   help="the model as first written (generic roi_max_pool, direct convs), "
-                        "for before/after")
     p.add_argument("--tag", default="", help="suffix for result file names")
     args = p.parse_args(argv)
     args.only = [s for s in args.only.split(",") if s]
@@ -144,11 +141,6 @@ def table(summary):
             f"grad cosine {e['grad_cosine']:.4f}",
             f"max |d alpha| {e['attention_max_abs_diff']:.1e}",
         ))  # fmt: skip
-    if "vs_plain_formulation" in model:
-        e = model["vs_plain_formulation"]
-        rows.append(("fast vs plain formulation", f"max |d steer| {e['steer_max_abs_diff']:.1e}",
-                     f"max |d alpha| {e['attention_max_abs_diff']:.1e}",
-                     f"grads max rel diff {e['grad_max_rel_diff']:.1e}"))
     if "torch" in model:
         rows.append(("torch reference", f"torch {model['torch']['version']}, "
                      f"{model['torch']['threads']} threads",
@@ -161,9 +153,9 @@ def table(summary):
             rows.append((f"  {cat}", f"{v['ms']:.0f} ms", f"{v['percent']:.1f}%", ""))
     elif "error" in prof:
         rows.append(("train step profile", prof["error"], "", ""))
-    for name, r in (summary.get("roi") or {}).items():
-        rows.append((f"roi pool {name} (batch {summary.get('batch')})",
-                     f"fwd {r['forward_ms']:.2f} ms",
+    r = summary.get("roi")
+    if r:
+        rows.append((f"roi pool (batch {summary.get('batch')})", f"fwd {r['forward_ms']:.2f} ms",
                      f"fwd+bwd {r['forward_backward_ms']:.2f} ms", ""))
     mm = summary.get("matmul") or {}
     for k, v in mm.items():
@@ -207,12 +199,6 @@ def main(argv=None):
         runtime.configure_cpu()
     from experiments import paper  # noqa: F401  (the default experiment)
 
-    if args.plain_model:
-        from jaxdrive.models import layers, roi
-
-        roi.roi_max_pool_static = roi.roi_max_pool
-        layers.SPACE_TO_DEPTH_MIN_CHANNELS = float("inf")
-        notes.append("--plain-model: generic roi_max_pool and direct convs (the first version)")
     config = importlib.import_module(f"experiments.{args.experiment}").get_config()
     with_torch = not args.no_torch and _have_torch()
     if not args.no_torch and not with_torch:

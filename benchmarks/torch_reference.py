@@ -2,7 +2,7 @@
 
 Same backbone (five VALID convs, ReLU), same fixed 48-box RoI max pool with
 torchvision `roi_pool` semantics (bin edges from the static grid, range maxima
-as in the JAX `roi_max_pool_static`), same per-command joint attention and
+as in the JAX `roi_max_pool`), same per-command joint attention and
 stacked Dense 512-128-50-10-1 heads, same one-hot head selection. Regions are
 flattened as (bin_h, bin_w, C) like the JAX model, so `load_jax_params` copies
 a JAX parameter pytree in and the two give the same steering.
@@ -28,7 +28,7 @@ NUM_HEADS = commands_lib.NUM_HEADS
 
 
 class StaticRoIPool(nn.Module):
-    """RoI max pool over fixed boxes: the JAX `roi_max_pool_static` algorithm, in PyTorch ops.
+    """RoI max pool over fixed boxes: the JAX `roi_max_pool` algorithm, in PyTorch ops.
 
     Range maxima by doubling windows (a sparse table), first along W per
     distinct column range, then along H per (box, bin_h, bin_w): each range
@@ -42,7 +42,7 @@ class StaticRoIPool(nn.Module):
 
     def __init__(self, boxes_feature, feature_hw, output_size=(4, 4)):
         super().__init__()
-        h, w = jax_roi.static_bin_edges(boxes_feature, feature_hw, output_size)
+        h, w = jax_roi.bin_edges(boxes_feature, feature_hw, output_size)
         if (h[..., 1] <= h[..., 0]).any() or (w[..., 1] <= w[..., 0]).any():
             raise ValueError("empty RoI bins are not supported by the static reference pool")
         r, bins_h, bins_w = len(h), output_size[0], output_size[1]

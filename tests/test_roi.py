@@ -83,14 +83,14 @@ def test_roi_max_pool_equals_reference_on_random_boxes(seed):
     y = rng.uniform(-4, 30, (30, 2))
     boxes = np.stack([x.min(1), y.min(1), x.max(1), y.max(1)], 1).astype(np.float32)
     boxes[:5, 2] = boxes[:5, 0] - 2  # malformed boxes: forced to one cell
-    got = np.asarray(jax.jit(roi.roi_max_pool)(features, boxes))
+    got = np.asarray(jax.jit(lambda f: roi.roi_max_pool(f, boxes))(features))
     np.testing.assert_array_equal(got, reference_roi_pool(features, boxes))
 
 
 @pytest.mark.parametrize("seed", range(6))
 def test_roi_max_pool_other_map_and_output_sizes(seed):
-    # Bin edges are float32 arithmetic in torchvision; XLA's CPU division is not
-    # correctly rounded, so these once differed by a cell (7 / 3 one ulp high).
+    # Bin edges are float32 arithmetic in torchvision; computed by XLA's CPU
+    # division (not correctly rounded: 7 / 3 one ulp high) some would move a cell.
     rng = np.random.default_rng(100 + seed)
     height, width = (int(v) for v in rng.integers(5, 30, 2))
     output_size = (int(rng.integers(1, 6)), 3)  # a bin count that is no power of two
@@ -99,9 +99,8 @@ def test_roi_max_pool_other_map_and_output_sizes(seed):
     y = rng.uniform(-4, height + 4, (40, 2))
     boxes = np.stack([x.min(1), y.min(1), x.max(1), y.max(1)], 1).astype(np.float32)
     expected = reference_roi_pool(features, boxes, output_size)
-    traced = jax.jit(roi.roi_max_pool, static_argnums=2)(features, boxes, output_size)
-    np.testing.assert_array_equal(np.asarray(traced), expected)
-    np.testing.assert_array_equal(np.asarray(roi.roi_max_pool_static(features, boxes, output_size)), expected)
+    got = roi.roi_max_pool(features, boxes, output_size)
+    np.testing.assert_array_equal(np.asarray(got), expected)
 
 
 def test_roi_max_pool_on_the_paper_grid():
@@ -111,3 +110,25 @@ def test_roi_max_pool_on_the_paper_grid():
     got = np.asarray(roi.roi_max_pool(features, boxes))
     assert got.shape == (1, 48, 4, 4, 4)
     np.testing.assert_array_equal(got, reference_roi_pool(features, boxes))
+
+
+def test_roi_max_pool_gradient_reaches_each_bins_maximum():
+    rng = np.random.default_rng(4)
+    features = rng.normal(size=(1, 9, 11, 2)).astype(np.float32)
+    boxes = np.array([[0, 0, 10, 8], [2, 1, 6, 5]], np.float32)
+    grad = jax.grad(lambda f: roi.roi_max_pool(f, boxes, (2, 2)).sum())(features)
+    h, w = roi.bin_edges(boxes, (9, 11), (2, 2))
+    expected = np.zeros_like(features)
+    for b in range(len(boxes)):
+        for (h0, h1), (w0, w1) in ((hb, wb) for hb in h[b] for wb in w[b]):
+            window = features[0, h0:h1, w0:w1]
+            for c in range(2):
+                i, j = np.unravel_index(np.argmax(window[..., c]), window.shape[:2])
+                expected[0, h0 + i, w0 + j, c] += 1
+    np.testing.assert_array_equal(np.asarray(grad), expected)
+
+
+def test_traced_boxes_are_a_clear_error():
+    features = np.zeros((1, 4, 4, 1), np.float32)
+    with pytest.raises(TypeError, match="concrete"):
+        jax.jit(roi.roi_max_pool)(features, np.zeros((1, 4), np.float32))

@@ -106,7 +106,7 @@ def apply(spec, params, images, commands):
         head_in = jnp.broadcast_to(flat, (batch, n, flat.shape[-1]))
         alpha = None
     else:
-        pooled = roi.roi_max_pool_static(features, spec.boxes_feature, spec.pool_size)
+        pooled = roi.roi_max_pool(features, spec.boxes_feature, spec.pool_size)
         regions = pooled.reshape(batch, spec.num_regions, -1)  # r_i: (bin_h, bin_w, C) flattened
         if spec.variant == "attention":
             logits = attention.joint_logits(params["attention"], regions)

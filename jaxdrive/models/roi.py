@@ -6,11 +6,11 @@ them from a feature map with the semantics of torchvision's `ops.roi_pool`
 bins with floor/ceil edges, each bin clipped to the map, max over each bin,
 0 for an empty bin.
 
-The pooling is vectorised over boxes and bins and has no Python loop at run
-time: a bin's max over a range [a, b) is read from a sparse table (range-max
-query), max(M_k[a], M_k[b - 2^k]) with k = floor(log2(b - a)), where M_k holds
-maxima over windows of 2^k cells. Done along W, then along H; exact, because
-max is idempotent.
+The boxes are fixed, so the bin edges are computed once in NumPy (`bin_edges`)
+and the pool is static slices and gathers: a bin's max over a range [a, b) is
+max(M_k[a], M_k[b - 2^k]) with k = floor(log2(b - a)), where M_k holds maxima
+over windows of 2^k cells (a range-max query). Done along W, then along H;
+exact, because max is idempotent.
 """
 
 import jax
@@ -79,93 +79,58 @@ def image_to_feature_boxes(boxes, image_hw, feature_hw):
     return np.asarray(boxes, np.float32) * np.asarray([sx, sy, sx, sy], np.float32)
 
 
-def _bin_edges(boxes, feature_hw, output_size):
-    """(h [R, bins_h, 2], w [R, bins_w, 2]) int32 [lo, hi) ranges for concrete or traced boxes.
-
-    Always computed by `static_bin_edges` in NumPy, on the host for traced boxes:
-    XLA's CPU division is not correctly rounded (7 / 3 comes out one ulp high),
-    which moves some bin edges by a cell against torchvision's float32 arithmetic.
-    """
-    if not isinstance(boxes, jax.core.Tracer):
-        return tuple(jnp.asarray(e) for e in static_bin_edges(np.asarray(boxes), feature_hw, output_size))
-    r = boxes.shape[0]
-    shapes = (
-        jax.ShapeDtypeStruct((r, output_size[0], 2), jnp.int32),
-        jax.ShapeDtypeStruct((r, output_size[1], 2), jnp.int32),
-    )
-    return jax.pure_callback(
-        lambda b: static_bin_edges(np.asarray(b), feature_hw, output_size), shapes, boxes
-    )
-
-
-def _sparse_table(x, axis):
-    """Range-max tables along `axis`: [K, ...x.shape], level k = max over 2^k cells."""
-    size = x.shape[axis]
-    levels = [x]
-    width = 1
-    while 2 * width <= size:
-        prev = levels[-1]
-        shifted = jnp.concatenate(
-            [jnp.take(prev, jnp.arange(width, size), axis=axis),
-             jnp.take(prev, jnp.arange(size - width, size), axis=axis)],
-            axis=axis,
-        )  # fmt: skip
-        levels.append(jnp.maximum(prev, shifted))
-        width *= 2
-    return jnp.stack(levels)
-
-
-def _range_level(lo, hi):
-    """(k, second start) for range-max queries over [lo, hi); length clamped to >= 1."""
-    n = jnp.maximum(hi - lo, 1)
-    k = jnp.floor(jnp.log2(n.astype(jnp.float32))).astype(jnp.int32)
-    # log2 in float can land a hair below an exact power of two.
-    k = jnp.where((2 ** (k + 1)) <= n, k + 1, k)
-    return k, jnp.maximum(lo + n - 2**k, lo)
-
-
 def roi_max_pool(features, boxes, output_size=(4, 4)):
-    """Fast R-CNN RoI max pooling.
+    """Fast R-CNN RoI max pooling over fixed boxes.
 
     Args:
       features: [B, H, W, C] feature map.
-      boxes: [R, 4] boxes (x0, y0, x1, y1) in feature-map cells (spatial_scale 1).
+      boxes: [R, 4] boxes (x0, y0, x1, y1) in feature-map cells (spatial_scale 1),
+        concrete (a NumPy array): the bins are planned when tracing.
       output_size: (bins along H, bins along W).
     Returns:
       [B, R, bins_h, bins_w, C]; 0 in bins that fall outside the map.
     """
-    features = jnp.asarray(features)
-    if not isinstance(boxes, jax.core.Tracer):
-        boxes = np.asarray(boxes, np.float32)
-    _, height, width, _ = features.shape
-    bins_h, bins_w = output_size
-    r = boxes.shape[0]
-    h_edges, w_edges = _bin_edges(boxes, (height, width), output_size)
-    h_lo, h_hi = h_edges[..., 0], h_edges[..., 1]  # [R, bins_h]
-    w_lo, w_hi = w_edges[..., 0], w_edges[..., 1]  # [R, bins_w]
+    if isinstance(boxes, jax.core.Tracer):
+        raise TypeError("roi_max_pool: boxes must be concrete (NumPy), not traced")
+    boxes = np.asarray(boxes, np.float32)
+    batch, height, width, channels = features.shape
+    h_edges, w_edges = bin_edges(boxes, (height, width), output_size)
+    r, bins_h, bins_w = len(boxes), output_size[0], output_size[1]
+    empty = (h_edges[:, :, None, 1] <= h_edges[:, :, None, 0]) | (
+        w_edges[:, None, :, 1] <= w_edges[:, None, :, 0]
+    )  # [R, bins_h, bins_w]
+    # An empty bin reads one valid cell here and is zeroed at the end.
+    h_edges = _nonempty(h_edges, height)
+    w_edges = _nonempty(w_edges, width)
 
-    # Along W: [B, H, R * bins_w, C].
-    table_w = _sparse_table(features, axis=2)  # [Kw, B, H, W, C]
-    k, second = _range_level(w_lo.ravel(), w_hi.ravel())
-    cols = jnp.maximum(table_w[k, :, :, w_lo.ravel()], table_w[k, :, :, second])  # [Q, B, H, C]
-    cols = jnp.moveaxis(cols, 0, 2).reshape(features.shape[0], height, r, bins_w, -1)
+    # The map as [H, W, B, C], so every gather moves whole [B, C] planes.
+    x = jnp.transpose(features, (1, 2, 0, 3))
+    # Along W, once per distinct column range: [H, Qw, B, C].
+    w_ranges, w_index = np.unique(w_edges.reshape(-1, 2), axis=0, return_inverse=True)
+    w_len = w_ranges[:, 1] - w_ranges[:, 0]
+    levels = _window_maxima(x, 1, int(np.floor(np.log2(w_len.max()))))
+    cols = _range_max(levels, w_ranges[:, 0], w_ranges[:, 1], axis=1)
 
-    # Along H, each box with its own rows: [B, R, bins_h, bins_w, C].
-    table_h = _sparse_table(cols, axis=1)  # [Kh, B, H, R, bins_w, C]
-    k, second = _range_level(h_lo, h_hi)  # [R, bins_h]
-    box = jnp.arange(r)[:, None]
-    pooled = jnp.maximum(table_h[k, :, h_lo, box], table_h[k, :, second, box])  # [R, bh, B, bw, C]
-    pooled = jnp.moveaxis(pooled, 2, 0)
+    # Along H, per (box, bin_h, bin_w): rows of (box, bin_h) in column (box, bin_w).
+    qw = np.broadcast_to(w_index.reshape(r, 1, bins_w), (r, bins_h, bins_w)).ravel()
+    lo = np.broadcast_to(h_edges[:, :, None, 0], (r, bins_h, bins_w)).ravel()
+    hi = np.broadcast_to(h_edges[:, :, None, 1], (r, bins_h, bins_w)).ravel()
+    levels = _window_maxima(cols, 0, int(np.floor(np.log2((hi - lo).max()))))
+    n_cols = cols.shape[1]
+    flat = [t.reshape(t.shape[0] * n_cols, batch, channels) for t in levels]
+    pooled = _range_max(flat, lo, hi, axis=0, stride=n_cols, offset=qw)
+    pooled = pooled.reshape(r, bins_h, bins_w, batch, channels)
+    if empty.any():
+        pooled = jnp.where(jnp.asarray(empty)[..., None, None], jnp.zeros((), pooled.dtype), pooled)
+    return jnp.transpose(pooled, (3, 0, 1, 2, 4))
 
-    empty = (h_hi <= h_lo)[:, :, None] | (w_hi <= w_lo)[:, None, :]  # [R, bins_h, bins_w]
-    return jnp.where(empty[None, :, :, :, None], jnp.zeros((), pooled.dtype), pooled)
 
+def bin_edges(boxes, feature_hw, output_size=(4, 4)):
+    """The bins of each box: (h [R, bins_h, 2], w [R, bins_w, 2]) int32 [lo, hi) cell ranges.
 
-def static_bin_edges(boxes, feature_hw, output_size=(4, 4)):
-    """`_bin_edges` in NumPy for concrete boxes: (h [R, bins_h, 2], w [R, bins_w, 2]) ints.
-
-    Each row is a [lo, hi) cell range, clipped to the map, exactly as
-    torchvision's roi_pool computes them in float32.
+    Clipped to the map, exactly as torchvision's roi_pool computes them in
+    float32. NumPy, not XLA: XLA's CPU division is not correctly rounded
+    (7 / 3 comes out one ulp high), which would move some edges by a cell.
     """
     boxes = np.asarray(boxes, np.float32)
     height, width = feature_hw
@@ -184,37 +149,6 @@ def static_bin_edges(boxes, feature_hw, output_size=(4, 4)):
         edges(boxes[:, 1], boxes[:, 3], height, bins_h),
         edges(boxes[:, 0], boxes[:, 2], width, bins_w),
     )
-
-
-def _window_maxima(x, axis, max_level):
-    """[M_0, ..., M_L]: M_k[i] = max of x[i : i + 2^k] along `axis`, by static slices."""
-    levels = [x]
-    for k in range(max_level):
-        prev, step = levels[-1], 2**k
-        n = prev.shape[axis]
-        levels.append(
-            jnp.maximum(lax.slice_in_dim(prev, 0, n - step, axis=axis),
-                        lax.slice_in_dim(prev, step, n, axis=axis))
-        )  # fmt: skip
-    return levels
-
-
-def _static_range_max(levels, lo, hi, axis, stride=1, offset=0):
-    """Max over static ranges [lo, hi) (int [Q], hi > lo) along `axis`, stacked there.
-
-    Each range is two lookups in one level of `levels`, max(M_k[lo], M_k[hi - 2^k]),
-    k = floor(log2(hi - lo)); queries are grouped by level, then put back in order.
-    With `stride` and `offset` (int [Q]) the table is read at i * stride + offset
-    (a [rows * columns] flattened table, one column per query).
-    """
-    groups, order = range_max_plan(lo, hi, stride, offset)
-    parts = [jnp.maximum(jnp.take(levels[level], first, axis=axis),
-                         jnp.take(levels[level], second, axis=axis))
-             for level, first, second in groups]  # fmt: skip
-    out = jnp.concatenate(parts, axis=axis) if len(parts) > 1 else parts[0]
-    if (order != np.arange(len(order))).any():
-        out = jnp.take(out, order, axis=axis)
-    return out
 
 
 def range_max_plan(lo, hi, stride=1, offset=0):
@@ -239,47 +173,36 @@ def range_max_plan(lo, hi, stride=1, offset=0):
     return groups, order
 
 
-def roi_max_pool_static(features, boxes, output_size=(4, 4)):
-    """`roi_max_pool` for boxes known when tracing (a NumPy array): same values, faster.
-
-    The bin ranges are computed in NumPy, so the pool is static slices and
-    gathers with constant indices: a max over each distinct column range,
-    then over each bin's rows (range-max by doubling windows, as in
-    `roi_max_pool`). The map is pooled as [H, W, B, C], so every gather moves
-    whole [B, C] planes.
-    """
-    boxes = np.asarray(boxes, np.float32)
-    batch, height, width, channels = features.shape
-    h_edges, w_edges = static_bin_edges(boxes, (height, width), output_size)
-    r, bins_h, bins_w = len(boxes), output_size[0], output_size[1]
-    empty = (h_edges[:, :, None, 1] <= h_edges[:, :, None, 0]) | (
-        w_edges[:, None, :, 1] <= w_edges[:, None, :, 0]
-    )  # [R, bins_h, bins_w]
-    # An empty bin reads one valid cell here and is zeroed at the end.
-    h_edges = _nonempty(h_edges, height)
-    w_edges = _nonempty(w_edges, width)
-
-    x = jnp.transpose(features, (1, 2, 0, 3))  # [H, W, B, C]
-    # Along W, once per distinct column range: [H, Qw, B, C].
-    w_ranges, w_index = np.unique(w_edges.reshape(-1, 2), axis=0, return_inverse=True)
-    w_len = w_ranges[:, 1] - w_ranges[:, 0]
-    levels = _window_maxima(x, 1, int(np.floor(np.log2(w_len.max()))))
-    cols = _static_range_max(levels, w_ranges[:, 0], w_ranges[:, 1], axis=1)
-
-    # Along H, per (box, bin_h, bin_w): rows of (box, bin_h) in column (box, bin_w).
-    qw = np.broadcast_to(w_index.reshape(r, 1, bins_w), (r, bins_h, bins_w)).ravel()
-    lo = np.broadcast_to(h_edges[:, :, None, 0], (r, bins_h, bins_w)).ravel()
-    hi = np.broadcast_to(h_edges[:, :, None, 1], (r, bins_h, bins_w)).ravel()
-    levels = _window_maxima(cols, 0, int(np.floor(np.log2((hi - lo).max()))))
-    n_cols = cols.shape[1]
-    flat = [t.reshape(t.shape[0] * n_cols, batch, channels) for t in levels]
-    pooled = _static_range_max(flat, lo, hi, axis=0, stride=n_cols, offset=qw)
-    pooled = pooled.reshape(r, bins_h, bins_w, batch, channels)
-    if empty.any():
-        pooled = jnp.where(jnp.asarray(empty)[..., None, None], jnp.zeros((), pooled.dtype), pooled)
-    return jnp.transpose(pooled, (3, 0, 1, 2, 4))
-
-
 def _nonempty(edges, size):
     lo = np.minimum(edges[..., 0], size - 1)
     return np.stack([lo, np.maximum(edges[..., 1], lo + 1)], axis=-1)
+
+
+def _window_maxima(x, axis, max_level):
+    """[M_0, ..., M_L]: M_k[i] = max of x[i : i + 2^k] along `axis`, by static slices."""
+    levels = [x]
+    for k in range(max_level):
+        prev, step = levels[-1], 2**k
+        n = prev.shape[axis]
+        levels.append(
+            jnp.maximum(lax.slice_in_dim(prev, 0, n - step, axis=axis),
+                        lax.slice_in_dim(prev, step, n, axis=axis))
+        )  # fmt: skip
+    return levels
+
+
+def _range_max(levels, lo, hi, axis, stride=1, offset=0):
+    """Max over static ranges [lo, hi) (int [Q], hi > lo) along `axis`, stacked there.
+
+    Each range is two lookups in one level of `levels` (see range_max_plan).
+    With `stride` and `offset` (int [Q]) the table is read at i * stride + offset
+    (a [rows * columns] flattened table, one column per query).
+    """
+    groups, order = range_max_plan(lo, hi, stride, offset)
+    parts = [jnp.maximum(jnp.take(levels[level], first, axis=axis),
+                         jnp.take(levels[level], second, axis=axis))
+             for level, first, second in groups]  # fmt: skip
+    out = jnp.concatenate(parts, axis=axis) if len(parts) > 1 else parts[0]
+    if (order != np.arange(len(order))).any():
+        out = jnp.take(out, order, axis=axis)
+    return out

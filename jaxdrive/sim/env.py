@@ -364,7 +364,7 @@ def step(state, steer, target_speed=dynamics.CRUISE_SPEED):
             sc.vehicle_active,
             ppose[:, :2],
             sc.pedestrian_active,
-            world["boxes"][sc.town],
+            world.boxes[sc.town],
         )
     )
     started = (touching & ~state.touching).astype(jnp.int32)
@@ -407,7 +407,7 @@ def observe(state, supersample=1):
     cam_xy = render.camera_pose(state.position, state.heading)
     vpose, ppose = traffic_poses(state)
     boxes = render.scene_boxes(
-        world["boxes"][sc.town],
+        world.boxes[sc.town],
         cam_xy,
         state.heading,
         vpose,

@@ -61,18 +61,15 @@ def collisions(
     pedestrian_active,
     static_boxes,
 ):
-    """(vehicle, pedestrian, other) bools: does the car touch any of them now?"""
+    """(vehicle, pedestrian, other) bools: does the car touch any of them now?
+
+    static_boxes: world.Boxes [NB] of the car's town (axis-aligned).
+    """
     half = jnp.asarray(CAR_HALF, jnp.float32)
     veh = boxes_overlap(position, half, heading, vehicle_xy, half, vehicle_yaw) & vehicle_active
-    ped = (
-        circle_hits_box(pedestrian_xy, PEDESTRIAN_RADIUS, position, half, heading)
-        & pedestrian_active
-    )
-    solid = static_boxes[:, 2] < CAR_HEIGHT
-    other = (
-        boxes_overlap(position, half, heading, static_boxes[:, 0:2], static_boxes[:, 3:5], 0.0)
-        & solid
-    )
+    ped = circle_hits_box(pedestrian_xy, PEDESTRIAN_RADIUS, position, half, heading) & pedestrian_active
+    solid = static_boxes.z0 < CAR_HEIGHT
+    other = boxes_overlap(position, half, heading, static_boxes.centre, static_boxes.half, 0.0) & solid
     return veh.any(), ped.any(), other.any()
 
 

@@ -73,10 +73,10 @@ def town_map(town, route_xy=None, metres_per_pixel=0.4):
     def px(x, y):
         return (x - origin[0]) / metres_per_pixel, h - (y - origin[1]) / metres_per_pixel
 
-    for b in boxes:
-        x0, y1 = px(b[0] - b[3], b[1] - b[4])
-        x1, y0 = px(b[0] + b[3], b[1] + b[4])
-        colour = tuple(int(c * 255) for c in b[7:10])
+    for centre, half, rgb in zip(boxes.centre, boxes.half, boxes.colour, strict=True):
+        x0, y1 = px(*(centre - half))
+        x1, y0 = px(*(centre + half))
+        colour = tuple(int(c * 255) for c in rgb)
         draw.rectangle([x0, y0, x1, y1], fill=colour)
     if route_xy is not None:
         pts = [px(x, y) for x, y in np.asarray(route_xy)]

@@ -32,7 +32,6 @@ CAMERA_FORWARD, CAMERA_UP = 2.0, 1.4  # m, from the car's centre on the ground
 PITCH = np.radians(15.0)  # down
 
 K_STATIC, K_VEHICLES, K_PEDESTRIANS = 20, 6, 6
-RENDER_BOX_FIELDS = world_lib.BOX_FIELDS + 1  # static box fields + yaw (rad)
 _FAR = 1e9
 
 
@@ -87,11 +86,12 @@ def _hash(a, b, c=0):
 def scene_boxes(
     static_boxes, cam_xy, cam_yaw, vehicle_pose, vehicle_active, pedestrian_pose, pedestrian_active
 ):
-    """The boxes one frame traces: float32 [K_STATIC + K_VEHICLES + K_PEDESTRIANS, 12].
+    """The boxes one frame traces: a world.Boxes [K_STATIC + K_VEHICLES + K_PEDESTRIANS].
 
-    static_boxes [NB, 11]; vehicle_pose [V, 3] and pedestrian_pose [P, 3] as
-    (x, y, yaw); the nearest of each kind are kept by a top-k on distance.
-    Boxes behind the camera count as far, since they cannot be seen.
+    static_boxes: world.Boxes [NB]; vehicle_pose [V, 3] and pedestrian_pose
+    [P, 3] as (x, y, yaw); the nearest of each kind are kept by a top-k on
+    distance, static boxes first (render traces those without yaw). Boxes
+    behind the camera count as far, since they cannot be seen.
     """
     fwd = jnp.stack([jnp.cos(cam_yaw), jnp.sin(cam_yaw)])
 
@@ -101,11 +101,10 @@ def scene_boxes(
         behind = (rel @ fwd + jnp.abs(half).max(-1)) < -1.0
         return jnp.linalg.norm(nearest, axis=-1) + jnp.where(behind, 1e4, 0.0)
 
-    d = distance(static_boxes[:, 0:2], static_boxes[:, 3:5])
-    k = min(K_STATIC, static_boxes.shape[0])
+    d = distance(static_boxes.centre, static_boxes.half)
+    k = min(K_STATIC, static_boxes.count)
     _, idx = jax.lax.top_k(-d, k)
-    static = jnp.concatenate([static_boxes[idx], jnp.zeros((k, 1), jnp.float32)], -1)
-    parts = [static]
+    parts = [static_boxes[idx]]
     for pose, active, count, kind, size in (
         (vehicle_pose, vehicle_active, K_VEHICLES, world_lib.VEHICLE, (2.3, 1.0, 1.55)),
         (pedestrian_pose, pedestrian_active, K_PEDESTRIANS, world_lib.PEDESTRIAN, (0.25, 0.3, 1.8)),
@@ -116,24 +115,20 @@ def scene_boxes(
             continue
         dist = jnp.where(active, distance(pose[:, :2], jnp.full((n, 2), size[0])), _FAR)
         _, idx = jax.lax.top_k(-dist, k)
-        colour = _palette(kind)[idx % _palette(kind).shape[0]]
-        far = jnp.where(active[idx], 0.0, 1e6)[:, None]
+        far = jnp.where(active[idx], 0.0, world_lib.FAR_AWAY)[:, None]
         parts.append(
-            jnp.concatenate(
-                [
-                    pose[idx, :2] + far,
-                    jnp.zeros((k, 1)),
-                    jnp.broadcast_to(jnp.array(size[:2]), (k, 2)),
-                    jnp.full((k, 1), size[2]),
-                    jnp.full((k, 1), float(kind)),
-                    colour,
-                    (idx % 3)[:, None].astype(jnp.float32),
-                    pose[idx, 2:3],
-                ],
-                -1,
+            world_lib.Boxes(
+                centre=pose[idx, :2] + far,
+                half=jnp.broadcast_to(jnp.array(size[:2], jnp.float32), (k, 2)),
+                z0=jnp.zeros(k, jnp.float32),
+                z1=jnp.full(k, size[2], jnp.float32),
+                yaw=pose[idx, 2],
+                kind=jnp.full(k, kind, jnp.int32),
+                colour=_palette(kind)[idx % _palette(kind).shape[0]],
+                variant=(idx % 3).astype(jnp.int32),
             )
         )
-    return jnp.concatenate(parts, 0).astype(jnp.float32)
+    return world_lib.concatenate_boxes(parts, jnp)
 
 
 def _palette(kind):
@@ -168,7 +163,7 @@ def _safe_inverse(x):
 def _trace(d, origin, boxes, num_axis_aligned):
     """Nearest box hit per ray: (t [P], box index [P], face axis [P]; t = _FAR if none).
 
-    d: world ray directions (dx, dy, dz), each [P]. The first num_axis_aligned
+    d: world ray directions (dx, dy, dz), each [P]; boxes: world.Boxes. The first num_axis_aligned
     boxes have no yaw (the static ones): their slab tests reuse the rays'
     inverse directions, the others rotate the ray first.
     """
@@ -178,14 +173,13 @@ def _trace(d, origin, boxes, num_axis_aligned):
 
     def slab(carry, b, i, lox, loy, inv_x, inv_y):
         t_best, i_best, a_best = carry
-        tx1, tx2 = (-b[3] - lox) * inv_x, (b[3] - lox) * inv_x
-        ty1, ty2 = (-b[4] - loy) * inv_y, (b[4] - loy) * inv_y
-        tz1, tz2 = (b[2] - oz) * inv_z, (b[5] - oz) * inv_z
+        hx, hy = b.half[0], b.half[1]
+        tx1, tx2 = (-hx - lox) * inv_x, (hx - lox) * inv_x
+        ty1, ty2 = (-hy - loy) * inv_y, (hy - loy) * inv_y
+        tz1, tz2 = (b.z0 - oz) * inv_z, (b.z1 - oz) * inv_z
         nx, ny, nz = jnp.minimum(tx1, tx2), jnp.minimum(ty1, ty2), jnp.minimum(tz1, tz2)
         t_near = jnp.maximum(jnp.maximum(nx, ny), nz)
-        t_far = jnp.minimum(
-            jnp.minimum(jnp.maximum(tx1, tx2), jnp.maximum(ty1, ty2)), jnp.maximum(tz1, tz2)
-        )
+        t_far = jnp.minimum(jnp.minimum(jnp.maximum(tx1, tx2), jnp.maximum(ty1, ty2)), jnp.maximum(tz1, tz2))
         hit = (t_near <= t_far) & (t_near > 0) & (t_near < t_best)
         axis = jnp.where(t_near == nx, 0, jnp.where(t_near == ny, 1, 2))
         return (
@@ -196,23 +190,24 @@ def _trace(d, origin, boxes, num_axis_aligned):
 
     def aligned_box(carry, box_and_index):
         b, i = box_and_index
-        return slab(carry, b, i, ox - b[0], oy - b[1], inv_dx, inv_dy), None
+        return slab(carry, b, i, ox - b.centre[0], oy - b.centre[1], inv_dx, inv_dy), None
 
     def rotated_box(carry, box_and_index):
         b, i = box_and_index
-        cb, sb = jnp.cos(b[11]), jnp.sin(b[11])
-        lox = cb * (ox - b[0]) + sb * (oy - b[1])
-        loy = -sb * (ox - b[0]) + cb * (oy - b[1])
+        cb, sb = jnp.cos(b.yaw), jnp.sin(b.yaw)
+        rx, ry = ox - b.centre[0], oy - b.centre[1]
+        lox = cb * rx + sb * ry
+        loy = -sb * rx + cb * ry
         inv_x = _safe_inverse(cb * dx + sb * dy)
         inv_y = _safe_inverse(-sb * dx + cb * dy)
         return slab(carry, b, i, lox, loy, inv_x, inv_y), None
 
     n = dx.shape[0]
     carry = (jnp.full(n, _FAR, jnp.float32), jnp.zeros(n, jnp.int32), jnp.zeros(n, jnp.int32))
-    index = jnp.arange(boxes.shape[0])
+    index = jnp.arange(boxes.count)
     k = num_axis_aligned
     carry, _ = jax.lax.scan(aligned_box, carry, (boxes[:k], index[:k]), unroll=2)
-    if boxes.shape[0] > k:
+    if boxes.count > k:
         carry, _ = jax.lax.scan(rotated_box, carry, (boxes[k:], index[k:]), unroll=2)
     return carry
 
@@ -251,11 +246,11 @@ _GROUND[world_lib.LOT] = (0.36, 0.31, 0.27, 0.20)
 def ground_lookup(world, town, gx, gy):
     """Ground map texels (uint8) at world points (m); grass outside the map."""
     res = world_lib.RESOLUTION
-    j = jnp.floor((gx - world["origin"][town, 0]) / res).astype(jnp.int32)
-    i = jnp.floor((gy - world["origin"][town, 1]) / res).astype(jnp.int32)
-    h, w = world["shape"][town, 0], world["shape"][town, 1]
+    j = jnp.floor((gx - world.origin[town, 0]) / res).astype(jnp.int32)
+    i = jnp.floor((gy - world.origin[town, 1]) / res).astype(jnp.int32)
+    h, w = world.shape[town, 0], world.shape[town, 1]
     inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
-    texel = world["ground"][town, jnp.clip(i, 0, h - 1), jnp.clip(j, 0, w - 1)]
+    texel = world.ground[town, jnp.clip(i, 0, h - 1), jnp.clip(j, 0, w - 1)]
     return jnp.where(inside, texel, jnp.uint8(world_lib.GRASS)), i, j
 
 
@@ -273,19 +268,20 @@ def _ground_colour(cls, i, j, gx, gy):
 def _box_colour(box, axis, local_x, local_y, z, sky_reflection):
     """[3, P] colour of box faces with their detail: windows, car glass and wheels, clothes.
 
-    box: the hit box's fields per pixel [RENDER_BOX_FIELDS, P].
+    box: the hit box of each pixel, from _per_pixel.
     """
-    kind, base = box[6], box[7:10]
+    kind, base = box.kind, box.colour
     u = jnp.where(axis == 0, local_y, local_x)
     side = axis != 2
+    shift = box.variant.astype(jnp.float32) * 0.3
     window = (
         side
-        & (jnp.mod(u / 3.2 + box[10] * 0.3, 1.0) > 0.28)
-        & (jnp.mod(u / 3.2 + box[10] * 0.3, 1.0) < 0.72)
+        & (jnp.mod(u / 3.2 + shift, 1.0) > 0.28)
+        & (jnp.mod(u / 3.2 + shift, 1.0) < 0.72)
         & (jnp.mod((z - 0.6) / 3.0, 1.0) > 0.35)
         & (jnp.mod((z - 0.6) / 3.0, 1.0) < 0.8)
         & (z > 1.5)
-        & (z < box[5] - 0.8)
+        & (z < box.z1 - 0.8)
     )
     glass = jnp.array([0.13, 0.16, 0.2])[:, None] + 0.25 * sky_reflection
     colour = jnp.where((kind == world_lib.BUILDING) & window, glass, base)
@@ -315,19 +311,17 @@ def _ground_distance(supersample):
     return np.where(up < -1e-6, CAMERA_UP / -np.minimum(up, -1e-6), _FAR).astype(np.float32)
 
 
-def render(
-    world, town, weather_row, cam_xy, cam_yaw, boxes, step, supersample=1, num_static=K_STATIC
-):
+def render(world, town, weather_row, cam_xy, cam_yaw, boxes, step, supersample=1, num_static=K_STATIC):
     """One camera frame: uint8 [88, 200, 3].
 
-    world: `world.stacked_world()`; town: int32 [] town id; weather_row: [NUM_PARAMS];
+    world: `world.stacked_world()`, a world.World; town: int32 [] town id; weather_row: [NUM_PARAMS];
     cam_xy [2] (m) and cam_yaw (rad): the camera pose (see camera_pose);
-    boxes: [K, 12] from scene_boxes, the first num_static of them without yaw;
+    boxes: world.Boxes [K] from scene_boxes, the first num_static of them without yaw;
     step: int32 [] (animates the rain).
     """
     dx, dy, dz = _world_rays(cam_yaw, supersample)
     origin = (cam_xy[0], cam_xy[1], jnp.float32(CAMERA_UP))
-    t_box, idx, axis = _trace((dx, dy, dz), origin, boxes, min(num_static, boxes.shape[0]))
+    t_box, idx, axis = _trace((dx, dy, dz), origin, boxes, min(num_static, boxes.count))
     t_ground = jnp.asarray(_ground_distance(supersample))
     w = weather_row
     light, ambient = _col(weather_lib.param(w, "light")), weather_lib.param(w, "ambient")
@@ -350,10 +344,10 @@ def render(
     fresnel = (0.15 + 0.85 * (1 - jnp.abs(dz)) ** 5) * wet * (0.4 + 0.6 * puddle) * paved
     ground = ground * (1 - 0.4 * wet * paved) + fresnel * _sky(w, dx, dy, -dz) * 0.8
 
-    # Boxes: the hit box's fields per pixel, [fields, P].
-    box = jnp.take(boxes.T, idx, axis=1)
-    cb, sb = jnp.cos(box[11]), jnp.sin(box[11])
-    hx, hy = cam_xy[0] + t_box * dx - box[0], cam_xy[1] + t_box * dy - box[1]
+    # Boxes: the hit box of each pixel.
+    box = _per_pixel(boxes, idx)
+    cb, sb = jnp.cos(box.yaw), jnp.sin(box.yaw)
+    hx, hy = cam_xy[0] + t_box * dx - box.centre[0], cam_xy[1] + t_box * dy - box.centre[1]
     local_x, local_y = cb * hx + sb * hy, -sb * hx + cb * hy
     z = CAMERA_UP + t_box * dz
     ldx, ldy = cb * dx + sb * dy, -sb * dx + cb * dy
@@ -380,6 +374,21 @@ def render(
         colour = colour.reshape(3, OUT_H, supersample, OUT_W, supersample).mean((2, 4))
     colour = _rain(colour, weather_lib.param(w, "rain"), step)
     return jnp.transpose((jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8), (1, 2, 0))
+
+
+def _per_pixel(boxes, idx):
+    """The box of each pixel: world.Boxes [K] gathered at idx [P], fields channel-major.
+
+    Returns a world.Boxes whose fields are [P], and [2, P] or [3, P] for
+    centre, half and colour, like every per-pixel array here. All fields
+    travel in one gather of a [fields, K] float32 table.
+    """
+    leaves, treedef = jax.tree.flatten(boxes)
+    columns = [x.reshape(x.shape[0], -1).T.astype(jnp.float32) for x in leaves]
+    table = jnp.take(jnp.concatenate(columns), idx, axis=1)  # [fields, P]
+    parts = jnp.split(table, np.cumsum([c.shape[0] for c in columns])[:-1])
+    fields = [p if x.ndim == 2 else p[0].astype(x.dtype) for p, x in zip(parts, leaves, strict=True)]
+    return jax.tree.unflatten(treedef, fields)
 
 
 def _rain(colour, rain, step):

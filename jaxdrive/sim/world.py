@@ -5,29 +5,97 @@ ground class in the low 4 bits and, on lane texels between intersections, the
 lane's travel direction + 1 (E, N, W, S -> 1..4) in the high 4 bits. The
 renderer samples the class, the off-road and opposite-lane checks read both.
 
-Static boxes (buildings, lamp poles, trees) are float32 [NB, BOX_FIELDS] rows:
-  cx, cy (m), z0 (m), hx, hy (half sizes, m), z1 (m), kind, r, g, b, variant
-axis-aligned (static boxes have no yaw).
+Static boxes (buildings, lamp poles, trees) are a `Boxes` record, axis-aligned
+(yaw 0); the renderer adds the vehicles and pedestrians as yawed boxes.
 
-`stacked_world()` stacks both towns (padded to a common shape) as jnp arrays,
-so episodes in different towns batch together, indexed by the town id.
+`stacked_world()` stacks both towns (padded to a common shape) as a `World` of
+jnp arrays, so episodes in different towns batch together, indexed by the town id.
 """
 
 import functools
 
+import jax
 import numpy as np
+from flax import struct
 
 from jaxdrive.sim import town as town_lib
 
 RESOLUTION = 0.2  # m per texel
 MARGIN = 60.0  # m of land around the outermost nodes
 
-GRASS, ROAD, MARKING, SIDEWALK, CURB, LOT = range(6)
-CLASS_NAMES = ("grass", "road", "marking", "sidewalk", "curb", "lot")
-ON_ROAD = (ROAD, MARKING)
+GRASS, ROAD, MARKING, SIDEWALK, CURB, LOT = range(6)  # ground classes
 
-BUILDING, POLE, FOLIAGE, VEHICLE, PEDESTRIAN = range(5)
-BOX_FIELDS = 11
+BUILDING, POLE, FOLIAGE, VEHICLE, PEDESTRIAN = range(5)  # box kinds
+FAR_AWAY = 1e6  # m: where padding boxes sit, never hit by a ray nor touched by a car
+
+
+@struct.dataclass
+class Boxes:
+    """N boxes standing on the ground plane. Shapes for N boxes; leading axes may precede N.
+
+    centre:  float32 [N, 2]   x, y of the footprint's centre (m)
+    half:    float32 [N, 2]   half length and half width along the box's own axes (m)
+    z0:      float32 [N]      bottom (m above the ground)
+    z1:      float32 [N]      top (m)
+    yaw:     float32 [N]      rad from +x, counter-clockwise (0 for static boxes)
+    kind:    int32   [N]      BUILDING, POLE, FOLIAGE, VEHICLE or PEDESTRIAN
+    colour:  float32 [N, 3]   base colour, linear RGB in [0, 1]
+    variant: int32   [N]      shifts the window pattern of buildings, one of 0, 1, 2
+    """
+
+    centre: jax.Array
+    half: jax.Array
+    z0: jax.Array
+    z1: jax.Array
+    yaw: jax.Array
+    kind: jax.Array
+    colour: jax.Array
+    variant: jax.Array
+
+    @property
+    def count(self):
+        return self.kind.shape[-1]
+
+    def __getitem__(self, index):
+        """The boxes selected by `index` along the leading axis (a town id, a slice, indices)."""
+        return jax.tree.map(lambda x: x[index], self)
+
+
+def padding_boxes(n, xp=np):
+    """n zero-size boxes FAR_AWAY: never seen, never collided with (numpy, or xp=jnp)."""
+    zeros = xp.zeros(n, xp.float32)
+    return Boxes(
+        centre=xp.full((n, 2), FAR_AWAY, xp.float32),
+        half=xp.zeros((n, 2), xp.float32),
+        z0=zeros,
+        z1=zeros,
+        yaw=zeros,
+        kind=xp.zeros(n, xp.int32),
+        colour=xp.zeros((n, 3), xp.float32),
+        variant=xp.zeros(n, xp.int32),
+    )
+
+
+def concatenate_boxes(parts, xp=np):
+    """One Boxes of the given Boxes, in order (numpy, or xp=jnp)."""
+    return jax.tree.map(lambda *xs: xp.concatenate(xs, 0), *parts)
+
+
+@struct.dataclass
+class World:
+    """Every town's ground map and static boxes, padded to common shapes, indexed by town id.
+
+    ground:  uint8   [T, H, W]   ground map (see the module docstring), padded with grass
+    origin:  float32 [T, 2]      each map's lower-left corner (m)
+    shape:   int32   [T, 2]      (H, W) of each town's own map
+    boxes:   Boxes   [T, NB]     static boxes, padded with padding_boxes
+    """
+
+    ground: jax.Array
+    origin: jax.Array
+    shape: jax.Array
+    boxes: Boxes
+
 
 _BUILDING_COLOURS = np.array(
     [
@@ -94,10 +162,7 @@ def _paint_roads(town, cv):
     for n, centre in enumerate(nodes):
         for sx in (-1, 1):
             for sy in (-1, 1):
-                if (
-                    town.neighbour[n, 0 if sx > 0 else 2] < 0
-                    or town.neighbour[n, 1 if sy > 0 else 3] < 0
-                ):
+                if town.neighbour[n, 0 if sx > 0 else 2] < 0 or town.neighbour[n, 1 if sy > 0 else 3] < 0:
                     continue
                 cx, cy = centre[0] + sx * town_lib.PASSAGE, centre[1] + sy * town_lib.PASSAGE
                 xa, xb = sorted((centre[0] + sx * town_lib.ROAD_HALF, cx))
@@ -154,8 +219,25 @@ def _paint_markings_and_lanes(town, cv):
             cv.road_frame_rect(centre, d, (7.4, 7.8), (0.0, town_lib.ROAD_HALF - 0.2), MARKING)
 
 
-def _box(cx, cy, z0, hx, hy, z1, kind, colour, variant=0.0):
-    return [cx, cy, z0, hx, hy, z1, kind, *colour, variant]
+def _box(cx, cy, z0, hx, hy, z1, kind, colour, variant=0):
+    """One axis-aligned static box, as a dict of Boxes' fields (stacked by _stack)."""
+    return dict(
+        centre=(cx, cy),
+        half=(hx, hy),
+        z0=z0,
+        z1=z1,
+        yaw=0.0,
+        kind=kind,
+        colour=colour,
+        variant=variant,
+    )
+
+
+def _stack(boxes):
+    dtypes = dict(kind=np.int32, variant=np.int32)
+    return Boxes(
+        **{name: np.array([b[name] for b in boxes], dtypes.get(name, np.float32)) for name in boxes[0]}
+    )
 
 
 def _lots(rng, x0, y0, x1, y1):
@@ -202,16 +284,12 @@ def _static_boxes(town, cv):
             for lx0, ly0, lx1, ly1 in _lots(rng, xa + off, ya + off, xb - off, yb - off):
                 if rng.random() < 0.2:  # a small park with trees instead of a building
                     for _ in range(2):
-                        boxes += _tree(
-                            rng, rng.uniform(lx0 + 2, lx1 - 2), rng.uniform(ly0 + 2, ly1 - 2)
-                        )
+                        boxes += _tree(rng, rng.uniform(lx0 + 2, lx1 - 2), rng.uniform(ly0 + 2, ly1 - 2))
                     continue
                 inset = rng.uniform(0.0, 1.5)
                 cx, cy = (lx0 + lx1) / 2, (ly0 + ly1) / 2
                 hx, hy = (lx1 - lx0) / 2 - inset - 0.3, (ly1 - ly0) / 2 - inset - 0.3
-                colour = _BUILDING_COLOURS[rng.integers(len(_BUILDING_COLOURS))] * rng.uniform(
-                    0.9, 1.1
-                )
+                colour = _BUILDING_COLOURS[rng.integers(len(_BUILDING_COLOURS))] * rng.uniform(0.9, 1.1)
                 boxes.append(
                     _box(
                         cx,
@@ -238,12 +316,12 @@ def _static_boxes(town, cv):
             side = rng.choice((-1, 1))
             p = town.nodes[u] + a * d + side * (town_lib.SIDEWALK_OUTER + 1.0) * left
             boxes += _tree(rng, p[0], p[1])
-    return np.array(boxes, np.float32)
+    return _stack(boxes)
 
 
 @functools.cache
 def build(name):
-    """(ground uint8 [H, W], origin float32 [2] (m, the map's lower-left corner), boxes [NB, 11]).
+    """(ground uint8 [H, W], origin float32 [2] (m, the map's lower-left corner), Boxes [NB]).
 
     Cached: a town is rasterised once per process.
     """
@@ -259,32 +337,24 @@ def build(name):
 
 @functools.cache
 def stacked_world():
-    """Both towns as jnp arrays, indexed by town id:
-
-    ground: uint8   [T, H, W]        (padded with grass)
-    origin: float32 [T, 2]           m
-    shape:  int32   [T, 2]           (H, W) of each town's own map
-    boxes:  float32 [T, NB, 11]      (padded with inactive boxes far away, zero size)
-    """
-    import jax
+    """Every town as one World of jnp arrays (see World), indexed by town id."""
     import jax.numpy as jnp
 
     built = [build(n) for n in town_lib.TOWN_NAMES]
     h = max(g.shape[0] for g, _, _ in built)
     w = max(g.shape[1] for g, _, _ in built)
-    nb = max(b.shape[0] for _, _, b in built)
+    nb = max(b.count for _, _, b in built)
     ground = np.full((len(built), h, w), GRASS, np.uint8)
-    boxes = np.zeros((len(built), nb, BOX_FIELDS), np.float32)
-    boxes[:, :, 0:2] = 1e6  # padding boxes: far away, never hit, never collided with
-    for t, (g, _, b) in enumerate(built):
+    for t, (g, _, _) in enumerate(built):
         ground[t, : g.shape[0], : g.shape[1]] = g
-        boxes[t, : len(b)] = b
+    boxes = [concatenate_boxes([b, padding_boxes(nb - b.count)]) for _, _, b in built]
+    world = World(
+        ground=ground,
+        origin=np.stack([o for _, o, _ in built]),
+        shape=np.array([g.shape for g, _, _ in built], np.int32),
+        boxes=jax.tree.map(lambda *xs: np.stack(xs), *boxes),
+    )
     # The first call may come from inside a jit trace; the cached arrays must be
     # concrete device arrays all the same, never that trace's tracers.
     with jax.ensure_compile_time_eval():
-        return dict(
-            ground=jnp.asarray(ground),
-            origin=jnp.asarray(np.stack([o for _, o, _ in built])),
-            shape=jnp.asarray(np.array([g.shape for g, _, _ in built], np.int32)),
-            boxes=jnp.asarray(boxes),
-        )
+        return jax.tree.map(jnp.asarray, world)

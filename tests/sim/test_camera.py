@@ -42,7 +42,7 @@ def test_horizon_row_is_where_the_pitch_puts_it():
 def test_rendered_horizon_separates_sky_and_ground():
     w = world.stacked_world()
     # Nothing but ground and sky: the boxes are far away.
-    boxes = jnp.zeros((4, render.RENDER_BOX_FIELDS)).at[:, 0:2].set(1e6)
+    boxes = world.padding_boxes(4, jnp)
     clear_noon = jnp.asarray(render.weather_lib.TABLE[0])
     far_away = jnp.array([-500.0, -500.0])
     draw = jax.jit(render.render, static_argnums=1)
@@ -60,9 +60,7 @@ def test_straight_road_edges_and_centre_line_where_the_pinhole_model_puts_them()
     yaw = np.pi / 2
     cam = np.asarray(car) + 2.0 * np.array([0.0, 1.0])
     cls = np.asarray(
-        render.ground_classes(
-            world.stacked_world(), 0, jnp.asarray(cam, jnp.float32), jnp.float32(yaw)
-        )
+        render.ground_classes(world.stacked_world(), 0, jnp.asarray(cam, jnp.float32), jnp.float32(yaw))
     )
     rows = [r for r in range(40, 88) if forward_of_row(r) < 60.0]
     assert len(rows) > 30
@@ -91,3 +89,22 @@ def test_straight_road_edges_and_centre_line_where_the_pinhole_model_puts_them()
             )
             checked_marks += 1
     assert checked_marks >= 10 and checked_edges >= 30
+
+
+def test_world_records_have_their_documented_shapes():
+    w = world.stacked_world()
+    t, h, wd = w.ground.shape
+    assert w.ground.dtype == jnp.uint8 and w.origin.shape == (t, 2) and w.shape.shape == (t, 2)
+    b = w.boxes
+    nb = b.count
+    assert b.centre.shape == b.half.shape == (t, nb, 2) and b.colour.shape == (t, nb, 3)
+    assert b.z0.shape == b.z1.shape == b.yaw.shape == b.kind.shape == b.variant.shape == (t, nb)
+    assert b.kind.dtype == b.variant.dtype == jnp.int32
+    assert (np.asarray(b.yaw) == 0).all()  # static boxes are axis-aligned
+    pose = jnp.zeros((3, 3))
+    active = jnp.ones(3, bool)
+    scene = render.scene_boxes(b[0], jnp.zeros(2), 0.0, pose, active, pose, active)
+    assert scene.count == render.K_STATIC + 3 + 3
+    assert scene.centre.shape == (scene.count, 2) and scene.colour.shape == (scene.count, 3)
+    kinds = np.asarray(scene.kind[render.K_STATIC :])
+    assert (kinds == [world.VEHICLE] * 3 + [world.PEDESTRIAN] * 3).all()

@@ -51,27 +51,28 @@ def test_collisions_with_each_kind():
     pos, yaw = jnp.array([102.0, 45.0]), jnp.float32(np.pi / 2)
     none_v = (jnp.zeros((1, 2)) + 1e6, jnp.zeros(1), jnp.ones(1, bool))
     none_p = (jnp.zeros((1, 2)) + 1e6, jnp.ones(1, bool))
-    no_static = jnp.zeros((1, world.BOX_FIELDS)).at[:, 0:2].set(1e6)
+    no_static = world.padding_boxes(1, jnp)
 
     def hit(vehicles=none_v, pedestrians=none_p, static=no_static):
-        return tuple(
-            bool(b) for b in infractions.collisions(pos, yaw, *vehicles, *pedestrians, static)
-        )
+        return tuple(bool(b) for b in infractions.collisions(pos, yaw, *vehicles, *pedestrians, static))
 
     assert hit() == (False, False, False)
     # A car 4 m ahead in the same lane overlaps (cars are 4.6 m long); 5 m ahead it does not.
     assert hit(vehicles=(jnp.array([[102.0, 49.0]]), jnp.array([np.pi / 2]), jnp.ones(1, bool)))[0]
-    assert not hit(
-        vehicles=(jnp.array([[102.0, 50.0]]), jnp.array([np.pi / 2]), jnp.ones(1, bool))
-    )[0]
+    assert not hit(vehicles=(jnp.array([[102.0, 50.0]]), jnp.array([np.pi / 2]), jnp.ones(1, bool)))[0]
     # A car crossing at right angles just in front of the bumper.
     assert hit(vehicles=(jnp.array([[102.0, 48.0]]), jnp.array([0.0]), jnp.ones(1, bool)))[0]
     assert not hit(vehicles=(jnp.array([[102.0, 48.5]]), jnp.array([0.0]), jnp.ones(1, bool)))[0]
     assert hit(pedestrians=(jnp.array([[103.2, 45.0]]), jnp.ones(1, bool)))[1]
     assert not hit(pedestrians=(jnp.array([[103.5, 45.0]]), jnp.ones(1, bool)))[1]
-    pole = jnp.asarray([[103.0, 46.0, 0.0, 0.12, 0.12, 6.0, world.POLE, 0.3, 0.3, 0.3, 0.0]])
+    pole = no_static.replace(
+        centre=jnp.array([[103.0, 46.0]]),
+        half=jnp.array([[0.12, 0.12]]),
+        z1=jnp.array([6.0]),
+        kind=jnp.array([world.POLE]),
+    )
     assert hit(static=pole)[2]
-    crown = pole.at[0, 2].set(2.2)  # tree crowns start above the car
+    crown = pole.replace(z0=jnp.array([2.2]))  # tree crowns start above the car
     assert not hit(static=crown)[2]
 
 
@@ -81,9 +82,9 @@ def test_driving_into_a_building_counts_one_collision():
     sc = scenarios.make_scenario("town1", r, 1, max_vehicles=0, max_pedestrians=0)
     state = env.reset(jax.random.key(0), jax.tree.map(jnp.asarray, sc))
     _, _, boxes = world.build("town1")
-    east = boxes[(boxes[:, 6] == world.BUILDING) & (np.abs(boxes[:, 1] - 45) < boxes[:, 4])
-                 & (boxes[:, 0] > 100) & (boxes[:, 0] < 140)]  # fmt: skip
-    assert len(east)
+    x, y = boxes.centre[:, 0], boxes.centre[:, 1]
+    east = (boxes.kind == world.BUILDING) & (np.abs(y - 45) < boxes.half[:, 1]) & (x > 100) & (x < 140)
+    assert east.any()
     state = state.replace(position=jnp.array([102.0, 45.0]), heading=jnp.float32(0.0))
 
     def body(s, _):
