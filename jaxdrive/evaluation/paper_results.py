@@ -4,13 +4,9 @@ Success rates in percent, from Cultrera et al. 2020, Table 4 (per condition),
 Table 3 (average) and the ablation table (Town1, 300 episodes).
 """
 
-TASKS = ("straight", "one_turn", "navigation", "navigation_dynamic")
-TASK_TITLES = {
-    "straight": "Straight",
-    "one_turn": "One turn",
-    "navigation": "Navigation",
-    "navigation_dynamic": "Nav. dynamic",
-}
+from jaxdrive.sim.scenarios import TASKS
+
+TASK_TITLES = dict(zip(TASKS, ("Straight", "One turn", "Navigation", "Nav. dynamic"), strict=True))
 CONDITIONS = ("training", "new_weather", "new_town", "new_town_weather")
 CONDITION_TITLES = {
     "training": "Training conditions",

@@ -27,7 +27,6 @@ LEFT_TURN_RADIUS = PASSAGE + LANE_WIDTH / 2
 
 # Unit vectors of the four road directions; index = direction code.
 DIRECTIONS = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], np.float64)  # E, N, W, S
-DIRECTION_NAMES = ("east", "north", "west", "south")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,6 +78,7 @@ TOWN2 = TownSpec(
 
 TOWN_SPECS = {spec.name: spec for spec in (TOWN1, TOWN2)}
 TOWN_NAMES = tuple(TOWN_SPECS)  # index = town id in the simulator state
+TRAIN_TOWN = TOWN1.name  # CoRL2017 trains in Town01; every other town is a "new town"
 
 
 class UnknownTownError(ValueError):

@@ -104,6 +104,8 @@ _WEATHERS = {
 
 NUMBERS = tuple(_WEATHERS)  # row index -> CARLA weather number
 NAMES = {n: name for n, (name, _) in _WEATHERS.items()}
+# CoRL2017's split: training data and the "training weather" conditions use
+# these; the benchmark's "new weather" conditions the others.
 TRAIN_WEATHERS = (1, 3, 6, 8)
 NEW_WEATHERS = (4, 14)
 
