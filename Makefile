@@ -59,7 +59,7 @@ data: $(STAMP)
 
 # Collect CoRL2017-layout files with the simulator's expert.
 collect: $(STAMP)
-	$(PY) -m jaxdrive.sim.collect --out=$(OUT) --episodes=$(EPISODES) $(ARGS)
+	$(PY) -m jaxdrive.sim_data --out=$(OUT) --episodes=$(EPISODES) $(ARGS)
 
 sim-pictures: $(STAMP)
 	$(PY) -m jaxdrive.sim.pictures --out=$(OUT) $(ARGS)

@@ -1,22 +1,52 @@
 """Where an experiment's CoRL2017-layout files come from: `config.data.source`.
 
-  'corl2017'  a user's folder, `config.data.corl2017_dir` (SPEC §3)
+  'corl2017'  a user's folder, `config.data.corl2017_dir` (the CARLA dataset)
   'synthetic' small generated files (jaxdrive.data.synthetic), for smoke runs
-  'sim'       collected from jaxdrive.sim by the expert (town1, the four training
-              weathers, noise injection), `config.data.sim` sizes the collection
+  'sim'       collected in jaxdrive.sim by the expert (`jaxdrive.sim_data`);
+              `config.data.sim` says which town, weathers, routes and how much
 Generated data goes to `corl2017_dir` when it is set, else under the work
-directory; collection resumes where an interrupted one stopped.
+directory; collection resumes where an interrupted one stopped. The
+coverage routes of `data.sim.routes='random+coverage'` go to a second folder
+beside it (`<folder>_coverage`).
+
+This module sits above both the simulator and the dataset format: it is the
+one place that decides, and it returns folders, leaving the config as it was.
 """
 
 from pathlib import Path
 
+from jaxdrive import sim_data
 from jaxdrive.data import corl2017, synthetic
 
 SOURCES = ("corl2017", "synthetic", "sim")
+SIM_ROUTES = ("random", "coverage", "random+coverage")
+
+
+def data_folder(config, workdir):
+    """The experiment's first data folder (where generated data goes)."""
+    source = config.data.get("source", "corl2017")
+    if source == "corl2017":
+        return Path(config.data.corl2017_dir)
+    return Path(config.data.corl2017_dir or Path(workdir) / f"{source}_data")
+
+
+def folders(config, workdir):
+    """The experiment's data folders, whether or not they exist yet."""
+    folder = data_folder(config, workdir)
+    if config.data.get("source", "corl2017") != "sim":
+        return [folder]
+    routes = config.data.sim.get("routes", "random")
+    if routes != "random+coverage":
+        return [folder]
+    return [folder, coverage_folder(folder)]
+
+
+def coverage_folder(folder):
+    return Path(folder).with_name(Path(folder).name + "_coverage")
 
 
 def prepare(config, workdir):
-    """Makes sure the experiment's files exist; returns the config with corl2017_dir set."""
+    """Makes sure the experiment's files exist; returns their folders [Path, ...]."""
     source = config.data.get("source", "corl2017")
     if source not in SOURCES:
         raise ValueError(f"config.data.source={source!r}: expected one of {SOURCES}")
@@ -27,8 +57,8 @@ def prepare(config, workdir):
                 "folder of CoRL2017 HDF5 files (data_*.h5, or SeqTrain/ and SeqVal/ inside), e.g. "
                 "make train ARGS='--config.data.corl2017_dir=/data/CORL2017ImitationLearningData'"
             )
-        return config
-    folder = Path(config.data.corl2017_dir or Path(workdir) / f"{source}_data")
+        return [Path(config.data.corl2017_dir)]
+    folder = data_folder(config, workdir)
     if source == "synthetic":
         if not list(folder.glob(corl2017.FILE_GLOB)):
             synthetic.write_dataset(
@@ -37,21 +67,28 @@ def prepare(config, workdir):
                 frames_per_file=config.data.synthetic_frames_per_file,
                 seed=config.seed,
             )
-    else:
-        from jaxdrive.sim import collect
+        return [folder]
+    return _collect_sim(config.data.sim, folder)
 
-        sim = config.data.sim
-        collect.collect(
-            folder,
-            episodes=sim.episodes,
-            town=sim.town,
-            weathers=tuple(sim.weathers),
-            seed=sim.seed,
-            frames_per_file=sim.frames_per_file,
-            files_per_episode=sim.files_per_episode,
-            batch_size=sim.batch_episodes,
-        )
-    config = config.copy_and_resolve_references()
-    with config.unlocked():
-        config.data.corl2017_dir = str(folder)
-    return config
+
+def _collect_sim(sim, folder):
+    routes = sim.get("routes", "random")
+    if routes not in SIM_ROUTES:
+        raise ValueError(f"config.data.sim.routes={routes!r}: expected one of {SIM_ROUTES}")
+    kw = dict(
+        town=sim.town,
+        weathers=tuple(sim.weathers),
+        seed=sim.seed,
+        frames_per_file=sim.frames_per_file,
+        batch_size=sim.batch_episodes,
+        noise_share=sim.get("noise_share", sim_data.sim_collect.NOISE_SHARE),
+    )
+    folders = []
+    if routes in ("random", "random+coverage"):
+        sim_data.collect(folder, sim.episodes, files_per_episode=sim.files_per_episode, **kw)
+        folders.append(folder)
+    if routes in ("coverage", "random+coverage"):
+        target = folder if routes == "coverage" else coverage_folder(folder)
+        sim_data.collect(target, 0, files_per_episode=1, routes="coverage", **kw)
+        folders.append(target)
+    return folders

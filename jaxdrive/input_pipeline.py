@@ -14,12 +14,14 @@ A batch is a dict of numpy arrays:
   speed   float32 [B]              km/h
   file    str     [B]              source file name, frame int32 [B]: traceability
 
-The dataset is built from `config.data.corl2017_dir` into `config.data.data_dir`
+Each data folder (`config.data.corl2017_dir`, or the folders given: the
+simulator's collection, DAgger rounds) is built into `config.data.data_dir`
 on first use (`data_pipelines.corl2017.prepare`), then read from its
-array_record shards. Training order: a seeded global shuffle of the kept
-examples, reshuffled every epoch (or, with `balance_commands`, one shuffled
-stream per head mixed in equal shares); batch k is the same whatever
-`num_workers` is, so the state is just the number of batches consumed.
+array_record shards; the splits of several folders are concatenated.
+Training order: a seeded global shuffle of the kept examples, reshuffled
+every epoch (or, with `balance_commands`, one shuffled stream per head
+mixed in equal shares); batch k is the same whatever `num_workers` is, so
+the state is just the number of batches consumed.
 """
 
 import dataclasses
@@ -30,9 +32,6 @@ import numpy as np
 
 import data_pipelines.corl2017 as corl2017_tfds
 from jaxdrive import commands as commands_lib
-
-# The split rule lives with the builder; re-exported for callers of the old reader.
-split_files = corl2017_tfds.split_files
 
 _STATE_VERSION = 1
 # Threads per process reading whole batches ahead; the buffer counts batches.
@@ -154,9 +153,39 @@ class Datasets:
         return max(1, self.train_size // self.batch_size)
 
 
-def create_datasets(config, shard_index=0, shard_count=1):
-    """Builds the dataset if missing, then returns the grain pipelines (module docstring).
+class ConcatSource:
+    """Random access over several data sources, one after the other (picklable)."""
 
+    def __init__(self, sources):
+        self.sources = list(sources)
+        self.offsets = np.cumsum([0] + [len(x) for x in self.sources])
+
+    def __len__(self):
+        return int(self.offsets[-1])
+
+    def __getitem__(self, i):
+        k = int(np.searchsorted(self.offsets, i, side="right")) - 1
+        return self.sources[k][int(i - self.offsets[k])]
+
+
+def _split(builders, split, drop_noisy):
+    """(source, example index, kept indices) of a split over all builders that have it."""
+    have = [b for b in builders if split in b.info.splits]
+    if not have:
+        return None, None, np.zeros(0, np.int64)
+    parts = [corl2017_tfds.load_example_index(b, split) for b in have]
+    index = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    source = ConcatSource([b.as_data_source(split=split) for b in have])
+    return source, index, kept_examples(index, drop_noisy)
+
+
+def create_datasets(config, shard_index=0, shard_count=1, folders=None, train_only=(), seed_offset=0):
+    """Builds the datasets if missing, then returns the grain pipelines (module docstring).
+
+    folders: the CoRL2017-layout folders to read (default: config.data.corl2017_dir),
+    each split into train and validation (config.data.validation_fraction);
+    train_only: more folders, all training data (DAgger rounds).
+    seed_offset shifts the shuffling seed (DAgger rounds start a new order).
     With several processes, `config.batch_size` is the per-process batch: the
     global batch (batch_size * shard_count) is drawn in the same order in every
     process and process `shard_index` gets its rows; validation then keeps
@@ -164,35 +193,38 @@ def create_datasets(config, shard_index=0, shard_count=1):
     equal-sized batches. train_size and validation_size count the whole split.
     """
     data = config.data
-    if not data.corl2017_dir:
+    folders = [data.corl2017_dir] if folders is None else list(folders)
+    if not folders or not all(str(f) for f in folders):
         raise ValueError(
             "config.data.corl2017_dir is empty: point it at a folder of CoRL2017 HDF5 files, "
             "e.g. make train "
             "ARGS='--config.data.corl2017_dir=/path/to/CORL2017ImitationLearningData'"
         )
-    builder = corl2017_tfds.prepare(
-        data.corl2017_dir,
-        data.data_dir,
-        validation_fraction=data.validation_fraction,
-        skip_bad_files=data.get("skip_bad_files", False),
-    )
+    builders = [
+        corl2017_tfds.prepare(
+            folder,
+            data.data_dir,
+            validation_fraction=data.validation_fraction,
+            skip_bad_files=data.get("skip_bad_files", False),
+        )
+        for folder in folders
+    ] + [corl2017_tfds.prepare(folder, data.data_dir, validation_fraction=0.0) for folder in train_only]
     bs = config.batch_size
     global_bs = bs * shard_count
     rows = (shard_index * bs, (shard_index + 1) * bs)
+    seed = int(config.seed) + int(seed_offset)
 
-    train_index = corl2017_tfds.load_example_index(builder, "train")
-    kept = kept_examples(train_index, data.drop_noisy)
+    source, train_index, kept = _split(builders, "train", data.drop_noisy)
     if len(kept) < global_bs:
         raise ValueError(
-            f"{data.corl2017_dir}: {len(kept)} training frames, fewer than batch_size={bs}"
+            f"{', '.join(map(str, folders))}: {len(kept)} training frames, fewer than batch_size={bs}"
             + (f" x {shard_count} processes" if shard_count > 1 else "")
         )
-    source = builder.as_data_source(split="train")
-    order = training_order(train_index, kept, config.seed, data.balance_commands)
+    order = training_order(train_index, kept, seed, data.balance_commands)
     batches = order.batch(global_bs, drop_remainder=True).map(_ReadBatch(source, *rows))
     identity = {
-        "dataset": builder.info.full_name,
-        "seed": int(config.seed),
+        "dataset": "+".join(b.info.full_name for b in builders),
+        "seed": seed,
         "batch_size": int(bs),
         "shard": [int(shard_index), int(shard_count)],
         "drop_noisy": bool(data.drop_noisy),
@@ -201,19 +233,15 @@ def create_datasets(config, shard_index=0, shard_count=1):
     }
     train = TrainIterator(batches, int(data.num_workers), identity)
 
-    validation, val_size = None, 0
-    if "validation" in builder.info.splits:
-        val_index = corl2017_tfds.load_example_index(builder, "validation")
-        val_kept = kept_examples(val_index, data.drop_noisy)
-        val_size = len(val_kept)
-    if val_size:
-        val_source = builder.as_data_source(split="validation")
+    validation = None
+    val_source, _, val_kept = _split(builders, "validation", data.drop_noisy)
+    if len(val_kept):
         val_batches = grain.MapDataset.source(val_kept).batch(global_bs, drop_remainder=shard_count > 1)
         val_batches = val_batches.map(_ReadBatch(val_source, *rows))
 
         def validation():
             return iter(val_batches.to_iter_dataset(_READ_OPTIONS))
 
-    if val_size and len(val_batches) == 0:
-        validation = None
-    return Datasets(train, validation, len(kept), val_size, global_bs, builder)
+        if len(val_batches) == 0:
+            validation = None
+    return Datasets(train, validation, len(kept), len(val_kept), global_bs, builders[0])

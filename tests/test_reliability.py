@@ -17,6 +17,7 @@ from jaxdrive import checkpoint as ckpt
 from jaxdrive import input_pipeline, train
 from jaxdrive.data import corl2017, synthetic
 from jaxdrive.evaluation import restore
+from jaxdrive.train_state import create_train_state
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -161,7 +162,7 @@ def test_damaged_checkpoint_is_named_and_fallback_only_when_asked(tmp_path, corl
 def test_checkpoint_of_another_variant_is_a_clear_error(tmp_path, corl2017_folder):
     config, workdir = _small_run(tmp_path, corl2017_folder)
     config.model.variant = "no_attention"
-    _, _, other = train.create_train_state(config, jax.random.PRNGKey(0))
+    other = create_train_state(config, jax.random.PRNGKey(0))
     with pytest.raises(ckpt.CheckpointError, match="another model variant"):
         ckpt.restore(ckpt.manager(workdir, read_only=True), other)
 

@@ -13,6 +13,7 @@ import pytest
 from jaxdrive import checkpoint as ckpt
 from jaxdrive import train
 from jaxdrive.data import corl2017
+from jaxdrive.train_state import create_train_state
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -27,9 +28,9 @@ def _batch(folder, n):
 
 
 def _step_fn(config):
-    apply_fn, tx, state = train.create_train_state(config, jax.random.PRNGKey(0))
-    step = jax.jit(functools.partial(train.train_step, apply_fn.raw, tx, config), donate_argnums=0)
-    return apply_fn, state, step
+    state = create_train_state(config, jax.random.PRNGKey(0))
+    step = jax.jit(functools.partial(train.train_step, config), donate_argnums=0)
+    return state.apply_fn, state, step
 
 
 def test_one_step_lowers_the_loss(smoke_config, corl2017_folder):
@@ -63,11 +64,13 @@ def test_nonfinite_loss_keeps_the_state(smoke_config, corl2017_folder):
 
 RESTORE_SCRIPT = """
 import sys, jax, numpy as np
-from jaxdrive import checkpoint as ckpt, models, train
+from jaxdrive import checkpoint as ckpt
+from jaxdrive.train_state import create_train_state
 mngr = ckpt.manager(sys.argv[1], read_only=True)
 config, step = ckpt.restore_config(mngr)
-apply_fn, tx, state = train.create_train_state(config, jax.random.PRNGKey(123))
+state = create_train_state(config, jax.random.PRNGKey(123))
 state, data_state, _ = ckpt.restore(mngr, state)
+apply_fn = state.apply_fn
 ref = np.load(sys.argv[2])
 out = apply_fn(state.params, ref["images"], ref["commands"])
 np.testing.assert_array_equal(np.asarray(out["steer"]), ref["steer"])
@@ -83,7 +86,7 @@ def test_checkpoint_round_trip_in_a_fresh_process(smoke_config, corl2017_folder,
     smoke_config.data.corl2017_dir = str(corl2017_folder)
     smoke_config.num_train_steps = 4
     state = train.train_and_evaluate(smoke_config, tmp_path / "run")
-    apply_fn, _, _ = train.create_train_state(smoke_config, jax.random.PRNGKey(0))
+    apply_fn = state.apply_fn
     images = jax.random.uniform(jax.random.PRNGKey(5), (3, 88, 200, 3))
     commands = np.array([2, 3, 5], np.int32)
     ref = {

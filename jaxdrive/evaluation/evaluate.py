@@ -19,7 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import commands as commands_lib
+from jaxdrive import data_sources, input_pipeline
 from jaxdrive.evaluation import closed_loop, explain, metrics, restore, suites
+from jaxdrive.evaluation import offline as offline_lib
 from jaxdrive.models import preprocess
 
 
@@ -49,7 +51,7 @@ def evaluate(
     print(f"Evaluating {workdir} step {step} ({spec.variant}) on suite '{suite}' -> {out_dir}")
 
     if offline:
-        offline_metrics(config, apply_fn, params, out_dir)
+        offline_metrics(config, apply_fn, params, out_dir, workdir)
 
     seed = int(seed) if suite == "random" else 0
     groups = suites.get_suite(suite, tasks, towns, weathers, episodes)
@@ -148,22 +150,20 @@ def bare_inference_rate(apply_fn, params, batch, repeats=3):
     return batch * repeats / (time.perf_counter() - start)
 
 
-def offline_metrics(config, apply_fn, params, out_dir):
+def offline_metrics(config, apply_fn, params, out_dir, workdir):
     """Loss and mean absolute steering error per command on the validation split -> offline.json."""
-    from jaxdrive import input_pipeline, train
-
     try:
-        datasets = input_pipeline.create_datasets(config)
+        if config.data.get("source", "corl2017") == "corl2017" and not config.data.corl2017_dir:
+            raise ValueError("config.data.corl2017_dir is empty")
+        datasets = input_pipeline.create_datasets(config, folders=data_sources.folders(config, workdir))
     except (ValueError, FileNotFoundError, OSError) as e:
         print(f"Offline metrics skipped: the training data is not available here ({e})")
         return None
     if datasets.validation is None:
         print("Offline metrics skipped: the dataset has no validation split")
         return None
-    import functools
-
-    eval_fn = jax.jit(functools.partial(train.eval_step, apply_fn.raw, config))
-    result = train.evaluate_offline(eval_fn, params, datasets.validation())
+    eval_fn = offline_lib.make_eval_fn(apply_fn.raw, config)
+    result = offline_lib.evaluate_offline(eval_fn, params, datasets.validation())
     (Path(out_dir) / "offline.json").write_text(json.dumps(result, indent=1))
     print("Offline validation:", {k: round(v, 4) if isinstance(v, float) else v for k, v in result.items()})
     return result

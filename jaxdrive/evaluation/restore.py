@@ -3,7 +3,8 @@
 import jax
 
 from jaxdrive import checkpoint as ckpt
-from jaxdrive import models, train
+from jaxdrive import models
+from jaxdrive.train_state import create_train_state
 
 
 def load_model(workdir, step=None, fallback=False):
@@ -28,16 +29,14 @@ def load_model(workdir, step=None, fallback=False):
 def _load(mngr, workdir, step):
     config, step = ckpt.restore_config(mngr, step)
     try:
-        spec = models.spec_from_config(config.model)
+        models.spec_from_config(config.model)
     except (ValueError, AttributeError, KeyError) as e:
         raise ckpt.CheckpointError(
             f"{ckpt.checkpoint_dir(workdir)}/{step}: its saved config does not describe a model "
             f"this version can build ({e})"
         ) from e
-
-    def abstract_state(key):
-        return train.create_train_state(config, key)[2]
-
-    target = jax.eval_shape(abstract_state, jax.random.PRNGKey(0))
+    # The optimiser's structure (a schedule adds a step count) is rebuilt from the config too.
+    total = max(int(config.get("num_train_steps", 1)), int(config.get("warmup_steps", 0)) + 1)
+    target = jax.eval_shape(lambda key: create_train_state(config, key, total), jax.random.PRNGKey(0))
     state, _, step = ckpt.restore(mngr, target, step)
-    return config, models.make_apply_fn(spec), state.params, step
+    return config, state.apply_fn, state.params, step

@@ -1,13 +1,10 @@
-"""Collects CoRL2017-layout training files with the expert, CIL-style noise included.
+"""Recording driving data in the simulator: the expert labels every frame.
 
-    python -m jaxdrive.sim.collect --out=DIR --episodes=N [--town=town1] [--weathers=1,3,6,8]
-
-Episode i drives a random route with traffic under weather weathers[i % len]
-and writes files i * F .. i * F + F - 1 (F = --files_per_episode) of
---frames_per_file frames each, through `corl2017.write_file` (atomic). File
-contents are a deterministic function of (seed, episode), so an interrupted
-run continues where it stopped: episodes whose files all exist are skipped,
-and a half-written episode is driven again and only its missing files written.
+`batch_chunk` drives a batch of episodes for a number of steps, the expert
+(with CIL noise) or a model mixed with the expert (DAgger) at the wheel, and
+returns the frames with what a CoRL2017 targets row records of each, by
+name. Writing files is `jaxdrive.sim_data`'s job, above both this package and
+the dataset format.
 
 Noise (Codevilla et al.'s CIL recipe): now and then, for 1 to 2.5 s, a smooth
 steering perturbation (a half sine of amplitude 0.15-0.35) is added to the
@@ -16,17 +13,12 @@ expert's steering before it is applied; the label stays the expert's steering
 """
 
 import functools
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
-from jaxdrive.data import corl2017
-from jaxdrive.sim import dynamics, env, expert, scenarios
-from jaxdrive.sim import town as town_lib
-from jaxdrive.sim import weather as weather_lib
+from jaxdrive.sim import dynamics, env, expert
 
 NOISE_SHARE = 0.2  # of the time, on average
 _PULSE_MIN, _PULSE_MAX = 10, 25  # steps
@@ -59,13 +51,9 @@ def noise_step(noise, share=NOISE_SHARE):
     # Pulses start at a rate that keeps them on `share` of the time on average.
     p_start = share / (mean_pulse * (1.0 - share)) if share < 1 else 1.0
     start = (noise.remaining == 0) & (jax.random.uniform(k_start) < p_start)
-    duration = jnp.where(
-        start, jax.random.randint(k_len, (), _PULSE_MIN, _PULSE_MAX + 1), noise.duration
-    )
+    duration = jnp.where(start, jax.random.randint(k_len, (), _PULSE_MIN, _PULSE_MAX + 1), noise.duration)
     sign = jnp.where(jax.random.uniform(k_sign) < 0.5, -1.0, 1.0)
-    amplitude = jnp.where(
-        start, sign * jax.random.uniform(k_amp, minval=0.15, maxval=0.35), noise.amplitude
-    )
+    amplitude = jnp.where(start, sign * jax.random.uniform(k_amp, minval=0.15, maxval=0.35), noise.amplitude)
     remaining = jnp.where(start, duration, noise.remaining)
     active = remaining > 0
     phase = (duration - remaining + 0.5) / duration
@@ -74,9 +62,12 @@ def noise_step(noise, share=NOISE_SHARE):
     return nxt, perturbation, active
 
 
-def targets_row(state, label, perturbation, active, throttle, brake):
-    """The 28 CoRL2017 target columns float32 [28] for the frame of `state`."""
-    c = corl2017.COLUMN
+def frame_measurements(state, label, perturbation, active, throttle, brake):
+    """What a CoRL2017 targets row records for the frame of `state`: name -> float32 [].
+
+    Names are the dataset's column names (jaxdrive.data.corl2017.TARGET_COLUMNS);
+    columns not listed here (hand brake, reverse, z axes) are 0.
+    """
     ms = state.step.astype(jnp.float32) * dynamics.DT * 1000.0
     values = {
         "steer": label,
@@ -104,151 +95,83 @@ def targets_row(state, label, perturbation, active, throttle, brake):
         "camera": 1.0,
         "camera_angle": 0.0,
     }
-    row = jnp.zeros(corl2017.NUM_TARGETS, jnp.float32)
-    for name, value in values.items():
-        row = row.at[c[name]].set(jnp.asarray(value, jnp.float32))
-    return row
+    return {k: jnp.asarray(v, jnp.float32) for k, v in values.items()}
 
 
-def _control(s, n, noise_share):
-    """One step's expert label, noise and controls: (s', n', targets row [28])."""
+def lane_offset(state):
+    """Distance (m) from the car's centre to its route's nearest waypoint: how far off its lane."""
+    return jnp.linalg.norm(state.position - state.scenario.route_xy[state.route_index])
+
+
+@struct.dataclass
+class Mixing:
+    """Who drives a DAgger step (see `batch_chunk`).
+
+    expert_share:      float32 []  probability that the expert drives a step
+    takeover_distance: float32 []  the expert drives while the car is this far off its lane (m)
+    """
+
+    expert_share: jax.Array
+    takeover_distance: jax.Array
+
+
+def _step(s, n, key, model_steer, noise_share, mixing):
+    """One step of one episode: the expert's label (always), who drives, and the measurements."""
     label, target = expert.policy(s)
     n, perturbation, active = noise_step(n, noise_share)
-    applied = jnp.clip(label + perturbation, -1.0, 1.0)
+    if model_steer is None:
+        applied = jnp.clip(label + perturbation, -1.0, 1.0)
+        model_drives = jnp.zeros((), bool)
+    else:
+        expert_drives = (jax.random.uniform(key) < mixing.expert_share) | (
+            lane_offset(s) > mixing.takeover_distance
+        )
+        applied = jnp.where(expert_drives, label, jnp.clip(model_steer, -1.0, 1.0))
+        perturbation = applied - label
+        active = jnp.zeros((), bool)
+        model_drives = ~expert_drives
     throttle, brake = dynamics.speed_control(s.speed, target)
-    row = targets_row(s, label, perturbation, active, throttle, brake)
+    row = frame_measurements(s, label, perturbation, active, throttle, brake)
+    row["model_drives"] = model_drives.astype(jnp.float32)
     return env.step(s, applied, target), n, row
 
 
-@functools.partial(jax.jit, static_argnames=("num_frames", "noise_share", "supersample"))
-def batch_chunk(states, noises, num_frames, noise_share=NOISE_SHARE, supersample=1):
-    """num_frames expert steps with noise for a batch of episodes.
-
-    Returns (states, noises, rgb [B, T, 88, 200, 3], targets [B, T, 28]); the
-    frames are rendered by `env.observe_batch` (faster on CPU than a vmap).
-    """
-
-    def body(carry, _):
-        s, n = carry
-        frame = env.observe_batch(s, supersample)
-        s, n, row = jax.vmap(lambda s, n: _control(s, n, noise_share))(s, n)
-        return (s, n), (frame, row)
-
-    (states, noises), (rgb, targets) = jax.lax.scan(body, (states, noises), None, length=num_frames)
-    return states, noises, jnp.swapaxes(rgb, 0, 1), jnp.swapaxes(targets, 0, 1)
-
-
-def episode_scenario(town, seed, episode, weathers, frames):
-    """Episode `episode`'s scenario: a random route long enough for `frames` steps, with traffic."""
-    weather = weathers[episode % len(weathers)]
-    min_length = frames * dynamics.CRUISE_SPEED * dynamics.DT * 1.3 + 30.0
-    return scenarios.random_scenario(town, seed * 1_000_003 + episode, weather, min_length)
-
-
-def collect(
-    out,
-    episodes,
-    town="town1",
-    weathers=weather_lib.TRAIN_WEATHERS,
-    seed=0,
-    frames_per_file=200,
-    files_per_episode=2,
-    batch_size=8,
+@functools.partial(jax.jit, static_argnames=("num_frames", "noise_share", "supersample", "driver"))
+def batch_chunk(
+    states,
+    noises,
+    num_frames,
     noise_share=NOISE_SHARE,
     supersample=1,
-    progress=True,
+    driver=None,
+    params=None,
+    mixing=None,
 ):
-    """Writes episodes * files_per_episode files to `out`; returns the paths written this run."""
-    town_lib.town_id(town)
-    weathers = tuple(int(w) for w in weathers)
-    for w in weathers:
-        weather_lib.index(w)
-    if not 1 <= frames_per_file <= corl2017.FRAMES_PER_FILE:
-        raise ValueError(
-            f"frames_per_file={frames_per_file}; expected 1..{corl2017.FRAMES_PER_FILE}"
-        )
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    """num_frames steps of a batch of episodes, each frame labelled by the expert.
 
-    def path(episode, f):
-        return out / corl2017.file_name(episode * files_per_episode + f)
+    driver=None: the expert drives, with CIL noise (`noise_share`) added to its
+    steering. Otherwise (DAgger) driver(params, frames uint8 [B, 88, 200, 3],
+    commands [B]) -> steer [B] is the model, and each step the expert drives
+    instead with probability mixing.expert_share, or while the car is more
+    than mixing.takeover_distance m off its lane; no noise is added, and
+    'steer_noise' records how far the applied steering was from the label.
 
-    todo = [
-        i for i in range(episodes) if not all(path(i, f).exists() for f in range(files_per_episode))
-    ]
-    written = []
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    Returns (states, noises, rgb uint8 [B, T, 88, 200, 3], measurements: name ->
+    float32 [B, T], `frame_measurements`' names plus 'model_drives'); frames are
+    rendered by `env.observe_batch` (faster on CPU than a vmap).
+    """
 
-        bar = tqdm(
-            total=len(todo) * files_per_episode * frames_per_file, unit="frame", desc="collect"
-        )
-    for b in range(0, len(todo), batch_size):
-        ids = todo[b : b + batch_size]
-        padded = ids + [ids[-1]] * (batch_size - len(ids))  # fixed batch shape: one compilation
-        frames = frames_per_file * files_per_episode
-        batch = scenarios.stack([episode_scenario(town, seed, i, weathers, frames) for i in padded])
-        keys = jnp.stack([jax.random.fold_in(jax.random.key(seed), i) for i in padded])
-        states = jax.vmap(env.reset)(keys, jax.tree.map(jnp.asarray, batch))
-        noises = jax.vmap(noise_init)(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys))
-        for f in range(files_per_episode):
-            states, noises, rgb, targets = batch_chunk(
-                states, noises, frames_per_file, noise_share, supersample
-            )
-            rgb, targets = np.asarray(rgb), np.asarray(targets)
-            for j, i in enumerate(ids):
-                p = path(i, f)
-                if not p.exists():
-                    corl2017.write_file(p, rgb[j], targets[j])
-                    written.append(p)
-            if bar is not None:
-                bar.update(len(ids) * frames_per_file)
-    if bar is not None:
-        bar.close()
-    return written
+    def body(carry, t):
+        s, n = carry
+        frame = env.observe_batch(s, supersample)
+        keys = jax.vmap(lambda k, i: jax.random.fold_in(jax.random.fold_in(k, 7), i))(s.key, s.step)
+        if driver is None:
+            s, n, row = jax.vmap(lambda s, n, k: _step(s, n, k, None, noise_share, None))(s, n, keys)
+        else:
+            steer = driver(params, frame, s.command)
+            s, n, row = jax.vmap(lambda s, n, k, m: _step(s, n, k, m, noise_share, mixing))(s, n, keys, steer)
+        return (s, n), (frame, row)
 
-
-def main(argv):
-    del argv
-    from absl import flags
-
-    f = flags.FLAGS
-    collect(
-        f.out,
-        f.episodes,
-        town=f.town,
-        weathers=[int(w) for w in f.weathers],
-        seed=f.seed,
-        frames_per_file=f.frames_per_file,
-        files_per_episode=f.files_per_episode,
-        batch_size=f.batch,
-        noise_share=f.noise_share,
-        supersample=f.supersample,
-    )
-
-
-def _define_flags():
-    from absl import flags
-
-    flags.DEFINE_string("out", None, "Folder for the data_NNNNN.h5 files.", required=True)
-    flags.DEFINE_integer("episodes", 10, "Episodes to collect (each files_per_episode files).")
-    flags.DEFINE_string("town", "town1", f"One of {list(town_lib.TOWN_NAMES)}.")
-    flags.DEFINE_list(
-        "weathers", [str(w) for w in weather_lib.TRAIN_WEATHERS], "CARLA weather numbers."
-    )
-    flags.DEFINE_integer("seed", 0, "File k is a deterministic function of (seed, k).")
-    flags.DEFINE_integer(
-        "frames_per_file", corl2017.FRAMES_PER_FILE, "Frames per file (200 in CoRL2017)."
-    )
-    flags.DEFINE_integer("files_per_episode", 2, "Files per episode.")
-    flags.DEFINE_integer("batch", 8, "Episodes simulated together.")
-    flags.DEFINE_float("noise_share", NOISE_SHARE, "Share of the time with steering noise.")
-    flags.DEFINE_integer("supersample", 1, "Rays per pixel side (anti-aliasing).")
-
-
-if __name__ == "__main__":
-    from absl import app
-
-    _define_flags()
-    app.run(main)
+    (states, noises), (rgb, rows) = jax.lax.scan(body, (states, noises), jnp.arange(num_frames))
+    swap = functools.partial(jnp.swapaxes, axis1=0, axis2=1)
+    return states, noises, swap(rgb), jax.tree.map(swap, rows)

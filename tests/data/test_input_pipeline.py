@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import data_pipelines.corl2017 as corl2017_tfds
 from experiments import paper
 from jaxdrive import commands as commands_lib
 from jaxdrive import input_pipeline
@@ -68,7 +69,7 @@ def test_builds_on_first_use_and_batch_layout(source):
 def test_round_trip_equals_the_hdf5_source_byte_for_byte(source):
     src, data_dir = source
     ds = input_pipeline.create_datasets(_config(src, data_dir, batch_size=6))
-    train_files, val_files = input_pipeline.split_files(src, 0.25)
+    train_files, val_files = corl2017_tfds.split_files(src, 0.25)
     sources = {p.name: corl2017.read_file(p) for p in train_files + val_files}
 
     def check(batches, expected):
@@ -155,7 +156,7 @@ def test_grain_workers_give_the_same_batches(source):
 
 def test_drop_noisy(source):
     src, data_dir = source
-    train_files, _ = input_pipeline.split_files(src, 0.25)
+    train_files, _ = corl2017_tfds.split_files(src, 0.25)
     clean = sum(int((corl2017.read_file(p)[1][:, COL["noise"]] == 0).sum()) for p in train_files)
     ds = input_pipeline.create_datasets(_config(src, data_dir, batch_size=4, drop_noisy=True))
     assert ds.train_size == clean < 36

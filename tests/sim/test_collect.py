@@ -1,14 +1,18 @@
 """The collector writes valid CoRL2017 files, resumably and deterministically."""
 
+import jax
 import numpy as np
 
+from jaxdrive import sim_data
 from jaxdrive.data import corl2017
-from jaxdrive.sim import collect
+from jaxdrive.sim import collect, coverage, scenarios
+from jaxdrive.sim import route as route_lib
+from jaxdrive.sim import town as town_lib
 
 
 def test_collected_files_are_valid_and_resumable(tmp_path):
     kw = dict(episodes=2, frames_per_file=12, files_per_episode=2, batch_size=2, progress=False)
-    written = collect.collect(tmp_path, **kw)
+    written = sim_data.collect(tmp_path, **kw)
     written = sorted(written)
     assert [p.name for p in written] == [corl2017.file_name(k) for k in range(4)]
     for p in written:
@@ -25,21 +29,19 @@ def test_collected_files_are_valid_and_resumable(tmp_path):
     assert (targets[~noise, c["steer_noise"]] == 0).all()
 
     # Resume: nothing to do; a lost file comes back identical, the others untouched.
-    assert collect.collect(tmp_path, **kw) == []
+    assert sim_data.collect(tmp_path, **kw) == []
     mtime = written[0].stat().st_mtime_ns
     written[3].unlink()
-    again = collect.collect(tmp_path, **kw)
+    again = sim_data.collect(tmp_path, **kw)
     assert [p.name for p in again] == [written[3].name]
     assert written[0].stat().st_mtime_ns == mtime
     rgb3, targets3 = corl2017.read_file(written[3])
-    fresh = collect.collect(tmp_path / "fresh", **kw)
+    fresh = sim_data.collect(tmp_path / "fresh", **kw)
     rgb3b, targets3b = corl2017.read_file(fresh[3])
     assert np.array_equal(rgb3, rgb3b) and np.array_equal(targets3, targets3b)
 
 
 def test_noise_keeps_about_its_share():
-    import jax
-
     n = collect.noise_init(jax.random.key(3))
 
     def body(n, _):
@@ -51,3 +53,24 @@ def test_noise_keeps_about_its_share():
     assert 0.12 < share < 0.3, share
     assert float(abs(p).max()) <= 0.35
     assert float(abs(np.diff(np.asarray(p))).max()) < 0.2  # smooth: temporally correlated
+
+
+def test_coverage_routes_pass_every_manoeuvre_of_town1_in_each_weather():
+    town = town_lib.get_town("town1")
+    moves = coverage.manoeuvres(town)
+    # 3 four-way junctions x 12, 8 T junctions x 6, 4 corners x 2.
+    assert len(moves) == 3 * 12 + 8 * 6 + 4 * 2
+    rng = np.random.default_rng(0)
+    for lane_in, lane_out, turn in moves:
+        r = coverage.coverage_route(town, lane_in, lane_out, rng)
+        assert r.lanes == (lane_in, lane_out)
+        kinds = [p[1] for p in r.passages]
+        assert kinds == [turn]
+        # At an intersection the command switches on after the start and covers the turn.
+        if town.is_intersection(lane_in[1]):
+            on = np.flatnonzero(r.command == route_lib.TURN_COMMAND[turn])
+            assert on.size and on[0] > 5
+    ends = coverage._benchmark_ends("town1")
+    for r in (coverage.coverage_route(town, a, b, rng) for a, b, _ in moves[:10]):
+        assert not coverage._is_benchmark_pair(r, ends)
+    assert set(scenarios.TRAFFIC) >= {"town1"}

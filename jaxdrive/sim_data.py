@@ -1,0 +1,252 @@
+"""CoRL2017-layout files from the simulator: expert collection and DAgger rounds.
+
+    python -m jaxdrive.sim_data --out=DIR --episodes=N [--town=town1] [--weathers=1,3,6,8]
+        [--routes=random|coverage]
+
+Both write `data_NNNNN.h5` files through `corl2017.write_file` (atomic), so
+they go through the same TFDS build as the CARLA dataset.
+
+Collection (`collect`): the expert drives with CIL noise. routes='random':
+episode i drives a random route with traffic under weather weathers[i % len]
+and writes files i * F .. i * F + F - 1 (F = files_per_episode).
+routes='coverage': one episode of one file per (manoeuvre, weather) of
+`sim.coverage`, every junction turn and corner of the town in each weather;
+`episodes` is then ignored. File contents are a deterministic function of
+(seed, episode), so an interrupted run continues where it stopped: episodes
+whose files all exist are skipped, a half-written one is driven again and
+only its missing files written.
+
+DAgger (`dagger_round`): the model drives random routes, the expert taking
+over a share of the steps and whenever the car leaves its lane; every frame
+is labelled with the expert's steering for the state the model brought the
+car to (Ross et al. 2011).
+"""
+
+import functools
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from jaxdrive.data import corl2017
+from jaxdrive.models import preprocess
+from jaxdrive.sim import collect as sim_collect
+from jaxdrive.sim import coverage, dynamics, env, scenarios
+from jaxdrive.sim import town as town_lib
+from jaxdrive.sim import weather as weather_lib
+
+ROUTES = ("random", "coverage")
+
+
+def targets(measurements):
+    """Named measurements (float32 [..., T] each) -> CoRL2017 targets float32 [..., T, 28]."""
+    some = next(iter(measurements.values()))
+    out = np.zeros((*np.shape(some), corl2017.NUM_TARGETS), np.float32)
+    for name, value in measurements.items():
+        if name in corl2017.COLUMN:
+            out[..., corl2017.COLUMN[name]] = np.asarray(value)
+    return out
+
+
+def episode_scenario(town, seed, episode, weathers, frames):
+    """Episode `episode`'s scenario: a random route long enough for `frames` steps, with traffic."""
+    weather = weathers[episode % len(weathers)]
+    min_length = frames * dynamics.CRUISE_SPEED * dynamics.DT * 1.3 + 30.0
+    return scenarios.random_scenario(town, seed * 1_000_003 + episode, weather, min_length)
+
+
+def _check(town, weathers, frames_per_file, routes="random"):
+    town_lib.town_id(town)
+    weathers = tuple(int(w) for w in weathers)
+    for w in weathers:
+        weather_lib.index(w)
+    if not 1 <= frames_per_file <= corl2017.FRAMES_PER_FILE:
+        raise ValueError(f"frames_per_file={frames_per_file}; expected 1..{corl2017.FRAMES_PER_FILE}")
+    if routes not in ROUTES:
+        raise ValueError(f"routes={routes!r}; expected one of {ROUTES}")
+    return weathers
+
+
+def _drive_and_write(out, episodes, make_scenario, frames_per_file, files_per_episode, batch_size,
+                     seed, desc, chunk_kw, progress=True, first_file=0):  # fmt: skip
+    """Drives episodes in batches and writes their missing files; returns the paths written."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def path(episode, f):
+        return out / corl2017.file_name(first_file + episode * files_per_episode + f)
+
+    todo = [i for i in range(episodes) if not all(path(i, f).exists() for f in range(files_per_episode))]
+    written = []
+    bar = tqdm(
+        total=len(todo) * files_per_episode * frames_per_file, unit="frame", desc=desc,
+        disable=not progress, dynamic_ncols=True,
+    )  # fmt: skip
+    for b in range(0, len(todo), batch_size):
+        ids = todo[b : b + batch_size]
+        padded = ids + [ids[-1]] * (batch_size - len(ids))  # fixed batch shape: one compilation
+        batch = scenarios.stack([make_scenario(i) for i in padded])
+        keys = jnp.stack([episode_key(seed, i) for i in padded])
+        states = jax.vmap(env.reset)(keys, jax.tree.map(jnp.asarray, batch))
+        noises = jax.vmap(sim_collect.noise_init)(jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys))
+        for f in range(files_per_episode):
+            states, noises, rgb, rows = sim_collect.batch_chunk(states, noises, frames_per_file, **chunk_kw)
+            rgb, rows = np.asarray(rgb), jax.device_get(rows)
+            table = targets(rows)
+            for j, i in enumerate(ids):
+                p = path(i, f)
+                if not p.exists():
+                    corl2017.write_file(p, rgb[j], table[j])
+                    written.append(p)
+            bar.update(len(ids) * frames_per_file)
+    bar.close()
+    return written
+
+
+def collect(
+    out,
+    episodes,
+    town="town1",
+    weathers=weather_lib.TRAIN_WEATHERS,
+    seed=0,
+    frames_per_file=200,
+    files_per_episode=2,
+    batch_size=8,
+    noise_share=sim_collect.NOISE_SHARE,
+    supersample=1,
+    routes="random",
+    progress=True,
+):
+    """Writes the expert's files to `out` (module docstring); returns the paths written this run."""
+    weathers = _check(town, weathers, frames_per_file, routes)
+    chunk_kw = {"noise_share": float(noise_share), "supersample": supersample}
+    if routes == "coverage":
+        # Scenarios are drawn once (they take a while) and only for missing files.
+        all_scenarios = {}
+
+        def make(i):
+            if not all_scenarios:
+                all_scenarios.update(enumerate(coverage.coverage_scenarios(town, weathers, seed)[0]))
+            return all_scenarios[i]
+
+        count = len(coverage.manoeuvres(town_lib.get_town(town))) * len(weathers)
+        return _drive_and_write(out, count, make, frames_per_file, 1, batch_size, seed,
+                                "collect (coverage)", chunk_kw, progress)  # fmt: skip
+    frames = frames_per_file * files_per_episode
+
+    def make(i):
+        return episode_scenario(town, seed, i, weathers, frames)
+
+    return _drive_and_write(out, episodes, make, frames_per_file, files_per_episode, batch_size, seed,
+                            "collect", chunk_kw, progress)  # fmt: skip
+
+
+def model_driver(apply_raw, image_hw):
+    """driver(params, frames uint8 [B, 88, 200, 3], commands [B]) -> steer [B] of a model."""
+
+    def driver(params, frames, commands):
+        return apply_raw(params, preprocess.frames_to_images(frames, image_hw), commands)["steer"]
+
+    return driver
+
+
+def dagger_round(
+    out,
+    apply_raw,
+    image_hw,
+    params,
+    round_index,
+    episodes,
+    frames_per_episode,
+    expert_share,
+    takeover_distance,
+    town="town1",
+    weathers=weather_lib.TRAIN_WEATHERS,
+    seed=0,
+    batch_size=8,
+    progress=True,
+):
+    """One DAgger round into `out`: the model drives, the expert labels; returns the paths written.
+
+    Routes are random walks drawn from (seed, round_index), new every round,
+    so a round resumed with the same parameters writes the same files. The
+    file's 'steer' is the expert's label; 'steer_noise' is how far the applied
+    steering was from it (0 where the expert drove).
+    """
+    frames_per_file = min(frames_per_episode, corl2017.FRAMES_PER_FILE)
+    files_per_episode = max(1, -(-frames_per_episode // frames_per_file))
+    weathers = _check(town, weathers, frames_per_file)
+    round_seed = dagger_seed(seed, round_index)
+    frames = frames_per_file * files_per_episode
+
+    def make(i):
+        return episode_scenario(town, round_seed, i, weathers, frames)
+
+    chunk_kw = {
+        "driver": _cached_driver(apply_raw, tuple(image_hw)),
+        "params": params,
+        "mixing": sim_collect.Mixing(jnp.float32(expert_share), jnp.float32(takeover_distance)),
+    }
+    return _drive_and_write(out, episodes, make, frames_per_file, files_per_episode, batch_size,
+                            round_seed, f"dagger round {round_index}", chunk_kw, progress)  # fmt: skip
+
+
+def dagger_seed(seed, round_index):
+    """The route and traffic seed of a DAgger round: new routes every round."""
+    return seed * 7919 + 104_729 * (round_index + 1)
+
+
+def episode_key(seed, episode):
+    """The simulator's PRNG key of an episode (traffic jitter): as `collect` and `dagger_round` use."""
+    return jax.random.fold_in(jax.random.key(seed), episode)
+
+
+@functools.cache
+def _cached_driver(apply_raw, image_hw):
+    # One driver object per model, so batch_chunk (static in `driver`) compiles once per model.
+    return model_driver(apply_raw, image_hw)
+
+
+def main(argv):
+    del argv
+    from absl import flags
+
+    f = flags.FLAGS
+    collect(
+        f.out,
+        f.episodes,
+        town=f.town,
+        weathers=[int(w) for w in f.weathers],
+        seed=f.seed,
+        frames_per_file=f.frames_per_file,
+        files_per_episode=f.files_per_episode,
+        batch_size=f.batch,
+        noise_share=f.noise_share,
+        supersample=f.supersample,
+        routes=f.routes,
+    )
+
+
+def _define_flags():
+    from absl import flags
+
+    flags.DEFINE_string("out", None, "Folder for the data_NNNNN.h5 files.", required=True)
+    flags.DEFINE_integer("episodes", 10, "Episodes to collect (each files_per_episode files).")
+    flags.DEFINE_string("town", "town1", f"One of {list(town_lib.TOWN_NAMES)}.")
+    flags.DEFINE_list("weathers", [str(w) for w in weather_lib.TRAIN_WEATHERS], "CARLA weather numbers.")
+    flags.DEFINE_integer("seed", 0, "File k is a deterministic function of (seed, k).")
+    flags.DEFINE_integer("frames_per_file", corl2017.FRAMES_PER_FILE, "Frames per file (200 in CoRL2017).")
+    flags.DEFINE_integer("files_per_episode", 2, "Files per episode.")
+    flags.DEFINE_integer("batch", 8, "Episodes simulated together.")
+    flags.DEFINE_float("noise_share", sim_collect.NOISE_SHARE, "Share of the time with steering noise.")
+    flags.DEFINE_integer("supersample", 1, "Rays per pixel side (anti-aliasing).")
+    flags.DEFINE_enum("routes", "random", list(ROUTES), "Random walks, or every manoeuvre of the town.")
+
+
+if __name__ == "__main__":
+    from absl import app
+
+    _define_flags()
+    app.run(main)

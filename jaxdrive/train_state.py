@@ -1,0 +1,67 @@
+"""The training state and the optimiser: what a checkpoint holds and how it is stepped."""
+
+import flax
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxdrive import models
+from jaxdrive.models import driving_model
+
+SCHEDULES = ("constant", "warmup_cosine")
+
+
+@flax.struct.dataclass
+class TrainState:
+    """step: int32 []; params: model pytree (float32); opt_state: optax Adam state.
+
+    apply_fn (the model, `models.make_apply_fn`) and tx (the optimiser) travel
+    with the state but are not arrays: they are not checkpointed.
+    """
+
+    step: jax.Array
+    params: dict
+    opt_state: optax.OptState
+    apply_fn: object = flax.struct.field(pytree_node=False)
+    tx: optax.GradientTransformation = flax.struct.field(pytree_node=False)
+
+    @classmethod
+    def create(cls, apply_fn, tx, params):
+        return cls(jnp.zeros((), jnp.int32), params, tx.init(params), apply_fn, tx)
+
+    def apply_gradients(self, grads):
+        updates, opt_state = self.tx.update(grads, self.opt_state, self.params)
+        params = optax.apply_updates(self.params, updates)
+        return self.replace(step=self.step + 1, params=params, opt_state=opt_state)
+
+
+def learning_rate(config, total_steps):
+    """The learning rate (a float, or an optax schedule of the step) of `config`."""
+    name = config.get("lr_schedule", "constant")
+    if name not in SCHEDULES:
+        raise ValueError(f"config.lr_schedule={name!r}: expected one of {SCHEDULES}")
+    if name == "constant":
+        return config.learning_rate
+    warmup = int(config.warmup_steps)
+    if not 0 <= warmup < total_steps:
+        raise ValueError(f"config.warmup_steps={warmup}: expected 0 <= warmup_steps < {total_steps} steps")
+    return optax.warmup_cosine_decay_schedule(
+        init_value=0.0,
+        peak_value=config.learning_rate,
+        warmup_steps=warmup,
+        decay_steps=total_steps,
+        end_value=config.learning_rate * config.final_lr_fraction,
+    )
+
+
+def create_optimizer(config, total_steps=1):
+    """Adam at the config's learning rate (the paper: constant 1e-4)."""
+    return optax.adam(learning_rate(config, total_steps))
+
+
+def create_train_state(config, key, total_steps=1):
+    """The initial TrainState of an experiment config (model, Adam, step 0)."""
+    spec = models.spec_from_config(config.model)
+    return TrainState.create(
+        models.make_apply_fn(spec), create_optimizer(config, total_steps), driving_model.init(spec, key)
+    )
