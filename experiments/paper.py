@@ -72,6 +72,8 @@ def get_config(arg=None):
     # centre, so a round records recoveries rather than crashes.
     c.dagger.takeover_distance = 2.0
     c.dagger.steps_per_round = 500
+    # Where the model drives: 'random' walks, or 'coverage' (junction turns and corners).
+    c.dagger.routes = "random"
 
     c.batch_size = 64
     c.learning_rate = 1e-4

@@ -84,5 +84,6 @@ def collect_round(config, rounds, k, apply_raw, params, progress=True):
         weathers=tuple(sim.weathers),
         seed=int(config.seed),
         batch_size=int(sim.batch_episodes),
+        routes=d.get("routes", "random"),
         progress=progress,
     )

@@ -50,7 +50,7 @@ def targets(measurements):
     return out
 
 
-def episode_scenario(town, seed, episode, weathers, frames):
+def episode_scenario(town, seed, episode, weathers=weather_lib.TRAIN_WEATHERS, frames=400):
     """Episode `episode`'s scenario: a random route long enough for `frames` steps, with traffic."""
     weather = weathers[episode % len(weathers)]
     min_length = frames * dynamics.CRUISE_SPEED * dynamics.DT * 1.3 + 30.0
@@ -166,23 +166,35 @@ def dagger_round(
     weathers=weather_lib.TRAIN_WEATHERS,
     seed=0,
     batch_size=8,
+    routes="random",
     progress=True,
 ):
     """One DAgger round into `out`: the model drives, the expert labels; returns the paths written.
 
-    Routes are random walks drawn from (seed, round_index), new every round,
-    so a round resumed with the same parameters writes the same files. The
+    routes='random': random walks; 'coverage': `episodes` of the town's
+    (manoeuvre, weather) episodes of `sim.coverage`, drawn without repeats.
+    Both are drawn from (seed, round_index), new every round, so a round
+    resumed with the same parameters writes the same files. The
     file's 'steer' is the expert's label; 'steer_noise' is how far the applied
     steering was from it (0 where the expert drove).
     """
     frames_per_file = min(frames_per_episode, corl2017.FRAMES_PER_FILE)
     files_per_episode = max(1, -(-frames_per_episode // frames_per_file))
-    weathers = _check(town, weathers, frames_per_file)
+    weathers = _check(town, weathers, frames_per_file, routes)
     round_seed = dagger_seed(seed, round_index)
     frames = frames_per_file * files_per_episode
+    make = functools.partial(episode_scenario, town, round_seed, weathers=weathers, frames=frames)
+    if routes == "coverage":
+        count = len(coverage.manoeuvres(town_lib.get_town(town))) * len(weathers)
+        picked = np.random.default_rng(round_seed).permutation(count)[:episodes]
+        episodes = len(picked)
+        built = {}
 
-    def make(i):
-        return episode_scenario(town, round_seed, i, weathers, frames)
+        def make(i):
+            if not built:
+                todo = [int(n) for n in picked]
+                built.update(enumerate(coverage.coverage_scenarios(town, weathers, round_seed, only=todo)[0]))
+            return built[i]
 
     chunk_kw = {
         "driver": _cached_driver(apply_raw, tuple(image_hw)),

@@ -84,3 +84,29 @@ def test_round_schedule():
     assert rounds.starts_at(10, 0) and not rounds.starts_at(10, 1) and rounds.starts_at(15, 1)
     assert [f.name for f in rounds.folders(2)] == ["round_01", "round_02"]
     assert dagger.expert_share(config, 2) == pytest.approx(0.25)
+
+
+def test_training_with_a_dagger_round_reads_it_and_resumes(tmp_path):
+    from jaxdrive import checkpoint as ckpt
+    from jaxdrive import metrics_writer, train
+
+    config = smoke.get_config()
+    with config.unlocked():
+        config.num_train_steps = 6
+        config.dagger.rounds = 1
+        config.dagger.episodes_per_round = 2
+        config.dagger.frames_per_episode = 10
+        config.dagger.steps_per_round = 4
+        config.data.sim.batch_episodes = 2
+        config.data.data_dir = str(tmp_path / "tfds")
+    state = train.train_and_evaluate(config, tmp_path / "run")
+    assert int(state.step) == 10
+    files = sorted((tmp_path / "run" / "dagger" / "round_01").glob("data_*.h5"))
+    assert len(files) == 2 and corl2017.validate_file(files[0]).num_frames == 10
+    (record,) = metrics_writer.read(tmp_path / "run", "dagger")
+    assert record["step"] == 6 and record["files"] == 2 and record["expert_share"] == 0.5
+    mngr = ckpt.manager(tmp_path / "run", read_only=True)
+    assert {6, 10} <= set(mngr.all_steps())
+    # The pipeline saved after the round is that of the base data plus the round.
+    _, data_state, _ = ckpt.restore(mngr, jax.eval_shape(lambda: state))
+    assert data_state["dataset"].count("+") == 1 and data_state["seed"] == config.seed + 1

@@ -62,11 +62,12 @@ def _is_benchmark_pair(route, ends):
     return False
 
 
-def coverage_scenarios(town_name, weathers, seed=0, num_vehicles=None, num_pedestrians=None):
+def coverage_scenarios(town_name, weathers, seed=0, num_vehicles=None, num_pedestrians=None, only=None):
     """One Scenario (numpy leaves) per (manoeuvre, weather), in a deterministic order.
 
     Traffic as in the benchmark's dynamic task of the town (scenarios.TRAFFIC)
     unless counts are given; padded to scenarios.MAX_VEHICLES/MAX_PEDESTRIANS.
+    only: positions in that order to build (default all).
     Returns (scenarios list, [(turn, weather)] for each).
     """
     town = town_lib.get_town(town_name)
@@ -75,20 +76,21 @@ def coverage_scenarios(town_name, weathers, seed=0, num_vehicles=None, num_pedes
     npd = npd if num_pedestrians is None else num_pedestrians
     ends = _benchmark_ends(town_name)
     out, labels = [], []
-    for i, (lane_in, lane_out, turn) in enumerate(manoeuvres(town)):
-        for w in weathers:
-            rng = np.random.default_rng([town.spec.seed, 31, seed, i, int(w)])
+    pairs = [(i, m, w) for i, m in enumerate(manoeuvres(town)) for w in weathers]
+    for n in range(len(pairs)) if only is None else only:
+        i, (lane_in, lane_out, turn), w = pairs[n]
+        rng = np.random.default_rng([town.spec.seed, 31, seed, i, int(w)])
+        route = coverage_route(town, lane_in, lane_out, rng)
+        while _is_benchmark_pair(route, ends):
             route = coverage_route(town, lane_in, lane_out, rng)
-            while _is_benchmark_pair(route, ends):
-                route = coverage_route(town, lane_in, lane_out, rng)
-            vehicles = traffic.vehicle_paths(town, rng, nv, avoid=route.xy[:25])
-            pedestrians = traffic.pedestrian_paths(town, rng, npd)
-            out.append(
-                scenarios_lib.make_scenario(
-                    town_name, route, int(w), vehicles, pedestrians,
-                    scenarios_lib.MAX_VEHICLES, scenarios_lib.MAX_PEDESTRIANS,
-                )
-            )  # fmt: skip
-            labels.append((turn, int(w)))
+        vehicles = traffic.vehicle_paths(town, rng, nv, avoid=route.xy[:25])
+        pedestrians = traffic.pedestrian_paths(town, rng, npd)
+        out.append(
+            scenarios_lib.make_scenario(
+                town_name, route, int(w), vehicles, pedestrians,
+                scenarios_lib.MAX_VEHICLES, scenarios_lib.MAX_PEDESTRIANS,
+            )
+        )  # fmt: skip
+        labels.append((turn, int(w)))
     assert all(len(s.route_xy) == env.MAX_WAYPOINTS for s in out)
     return out, labels
