@@ -54,7 +54,4 @@ def run(batch=64, steps=150, chunk=50):
 
 
 if __name__ == "__main__":
-    from jaxdrive import runtime
-
-    runtime.configure_cpu()
     print(json.dumps(run(), indent=1))

@@ -4,8 +4,8 @@
                              [--no-torch] [--no-bf16] [--plain-xla] [--tag=NAME]
 
 Writes benchmarks/results/<part>.json and benchmarks/results/summary.json and
-prints one table. JAX runs with `jaxdrive.runtime.configure_cpu()` (the XLA
-flags the library uses) unless --plain-xla. The PyTorch reference
+prints one table. JAX runs with the XLA flags the library sets on import
+(`jaxdrive.runtime`) unless --plain-xla. The PyTorch reference
 (benchmarks/torch_reference.py, the optional `bench` dependency group) is
 timed in the same process, alternating with JAX, so its ratio holds on a
 shared machine; without torch its column is skipped with a note.
@@ -193,10 +193,8 @@ def table(summary):
 def main(argv=None):
     args = _parse(argv)
     notes = []
-    if not args.plain_xla:
-        from jaxdrive import runtime
-
-        runtime.configure_cpu()
+    if args.plain_xla:  # jaxdrive.runtime.OPT_OUT, set before jaxdrive's import sets the flags
+        os.environ["JAXDRIVE_CPU_FLAGS"] = "0"
     from experiments import paper  # noqa: F401  (the default experiment)
 
     config = importlib.import_module(f"experiments.{args.experiment}").get_config()

@@ -3,15 +3,42 @@
 Adam 1e-4, batch 64, 20 epochs, 264 x 600 input, all four box types, one
 attention head per command. Every other experiment imports this one and
 changes only what it names.
+
+The argument (the text after ':' in --config) drops one box type, for the
+ablation of the paper's Table 5:
+
+    --config=experiments/paper.py:drop=big_h    (also experiments/no_big_h.py)
 """
 
 import ml_collections
 
-BOX_TYPES = ("big_v", "big_h", "medium", "small")
+from jaxdrive.errors import ConfigError
+from jaxdrive.models.roi import BOX_TYPES
+from jaxdrive.sim.weather import TRAIN_WEATHERS
+
+ARGS = {"drop": BOX_TYPES}  # argument key -> its valid values
+
+
+def parse_arg(arg):
+    """'drop=big_h' -> {'drop': 'big_h'}; None or '' -> {}. Clear errors for anything else."""
+    out = {}
+    for item in filter(None, (arg or "").split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or key not in ARGS:
+            raise ConfigError(
+                f"experiments/paper.py: bad argument {item!r}; expected key=value with "
+                f"key one of {sorted(ARGS)}, e.g. 'drop=big_h'"
+            )
+        if value not in ARGS[key]:
+            raise ConfigError(f"experiments/paper.py: {key}={value!r}; valid values are {list(ARGS[key])}")
+        if key in out:
+            raise ConfigError(f"experiments/paper.py: {key} given twice in {arg!r}")
+        out[key] = value
+    return out
 
 
 def get_config(arg=None):
-    del arg
+    args = parse_arg(arg)
     c = ml_collections.ConfigDict()
     c.seed = 0
 
@@ -20,7 +47,7 @@ def get_config(arg=None):
     # 'independent_rois' (one shared logit layer per RoI; ablation).
     c.model.variant = "attention"
     c.model.image_hw = (264, 600)
-    c.model.box_types = BOX_TYPES
+    c.model.box_types = tuple(t for t in BOX_TYPES if t != args.get("drop"))
     c.model.pool_size = (4, 4)
     c.model.head_sizes = (512, 128, 50, 10)
     # 'float32' (faithful) or 'bfloat16': compute dtype; parameters stay float32.
@@ -45,7 +72,7 @@ def get_config(arg=None):
     # source='sim': what the simulator's expert collects (jaxdrive.sim.collect).
     c.data.sim = ml_collections.ConfigDict()
     c.data.sim.town = "town1"
-    c.data.sim.weathers = (1, 3, 6, 8)
+    c.data.sim.weathers = TRAIN_WEATHERS
     c.data.sim.episodes = 200
     c.data.sim.files_per_episode = 2
     c.data.sim.frames_per_file = 200

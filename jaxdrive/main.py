@@ -5,18 +5,18 @@
   python -m jaxdrive.main --mode=eval --workdir=DIR [--checkpoint=STEP] [--suite=corl2017]
 """
 
+from pathlib import Path
+
+import jax
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from jaxdrive import runtime
-
-runtime.configure_cpu()  # XLA flags are read when the backend starts: before any JAX call
-import jax  # noqa: E402
+from jaxdrive import errors
 
 FLAGS = flags.FLAGS
 flags.DEFINE_enum("mode", "train", ["train", "eval"], "What to run.")
 flags.DEFINE_string("workdir", None, "Directory for checkpoints and results.", required=True)
-flags.DEFINE_string("checkpoint", None, "Step to evaluate (default: the latest).")
+flags.DEFINE_integer("checkpoint", None, "Step to evaluate (default: the latest).")
 flags.DEFINE_string("suite", "corl2017", "Closed-loop benchmark suite for --mode=eval.")
 flags.DEFINE_list("tasks", [], "Eval: only these tasks (straight, one_turn, navigation, navigation_dynamic).")
 flags.DEFINE_list("towns", [], "Eval: only these towns (town1, town2).")
@@ -33,6 +33,28 @@ config_flags.DEFINE_config_file(
 )
 
 
+def _experiment_config():
+    """FLAGS.config, with a missing file named as such (config_flags would fail later, obscurely)."""
+    filename = config_flags.get_config_filename(FLAGS["config"])
+    if filename is None:
+        raise app.UsageError("--config=experiments/NAME.py is required for training")
+    path = Path(filename.split(":", 1)[0])
+    if not path.is_file():
+        known = sorted(p.name for p in path.parent.glob("*.py") if p.name != "__init__.py")
+        raise errors.ConfigError(
+            f"unknown experiment config {str(path)!r}: no such file"
+            + (f"; {path.parent}/ has {known}" if known else "")
+        )
+    return FLAGS.config
+
+
+def _weather_numbers(values):
+    try:
+        return [int(w) for w in values]
+    except ValueError:
+        raise app.UsageError(f"--weathers={','.join(values)}: expected CARLA numbers, e.g. 1,3") from None
+
+
 def main(argv):
     if len(argv) > 1:
         raise app.UsageError(f"Unexpected arguments: {argv[1:]}")
@@ -41,26 +63,31 @@ def main(argv):
     if not FLAGS["verbosity"].present:
         logging.set_verbosity(logging.WARNING)
     from jaxdrive import parallel
+    from jaxdrive.evaluation import suites
 
+    # What the user named is checked before any work: a missing config file,
+    # an unknown suite, task, town or weather.
+    if FLAGS.mode == "train":
+        config = _experiment_config()
+    else:
+        weathers = _weather_numbers(FLAGS.weathers)
+        suites.get_suite(FLAGS.suite, FLAGS.tasks, FLAGS.towns, weathers, FLAGS.episodes)
     parallel.initialize_distributed()  # a no-op unless the environment describes a cluster
     print(f"JAX devices: {jax.devices()}", flush=True)
     if FLAGS.mode == "train":
-        if FLAGS.config is None:
-            raise app.UsageError("--config=experiments/NAME.py is required for training")
         from jaxdrive import train
 
-        train.train_and_evaluate(FLAGS.config, FLAGS.workdir)
+        train.train_and_evaluate(config, FLAGS.workdir)
     else:
         from jaxdrive.evaluation import evaluate
 
-        step = int(FLAGS.checkpoint) if FLAGS.checkpoint else None
         evaluate.evaluate(
             FLAGS.workdir,
-            step=step,
+            step=FLAGS.checkpoint,
             suite=FLAGS.suite,
             tasks=FLAGS.tasks,
             towns=FLAGS.towns,
-            weathers=[int(w) for w in FLAGS.weathers],
+            weathers=weathers,
             episodes=FLAGS.episodes,
             batch_episodes=FLAGS.batch_episodes,
             gifs=FLAGS.gifs,
@@ -70,4 +97,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    errors.run(main)

@@ -164,9 +164,11 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    from absl import app, flags
+    from absl import flags
+
+    from jaxdrive import errors
 
     flags.DEFINE_string("sweep", None, "Sweep name.", required=True)
     flags.DEFINE_string("root", "workdirs/sweeps", "Where the sweep's runs are.")
     flags.DEFINE_string("suite", "corl2017", "Which suite's results to report.")
-    app.run(main)
+    errors.run(main)

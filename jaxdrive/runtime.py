@@ -1,14 +1,16 @@
-"""Process-wide JAX settings for CPU hosts, applied once before JAX starts.
+"""Process-wide XLA settings for CPU hosts, applied when `jaxdrive` is imported.
 
-`configure_cpu()` is called by `jaxdrive.main` (and `benchmarks.run`) before
-any JAX computation. It only adds XLA flags the user has not set themselves
-in `XLA_FLAGS`, and does nothing once JAX's CPU backend exists (flags are
-read when the backend starts). Every flag here was kept because `make bench`
-showed it faster on the paper's model (benchmarks/README.md has the numbers).
+XLA reads its flags once, when JAX's backend starts, so `configure_cpu()`
+runs from `jaxdrive/__init__.py`: importing any part of the library before the
+first JAX computation is enough. It only adds flags the user has not set in
+`XLA_FLAGS` (the user's own settings win), and JAXDRIVE_CPU_FLAGS=0 turns it
+off (XLA's defaults, e.g. for a before/after benchmark). When the backend has
+already started it changes nothing and warns once, naming the flags and the fix.
 """
 
 import os
 import sys
+import warnings
 
 # flag name -> value. Why each:
 CPU_FLAGS = {
@@ -17,11 +19,9 @@ CPU_FLAGS = {
     # own Eigen convolution on x86 (measured ~6x forward on the backbone).
     "xla_cpu_experimental_ynn_fusion_type": "-individual_convolution",
 }
+OPT_OUT = "JAXDRIVE_CPU_FLAGS"  # "0": leave XLA's flags alone
 
-
-def cpu_flags():
-    """The flags `configure_cpu` adds, as '--name=value' strings."""
-    return [f"--{name}={value}" for name, value in CPU_FLAGS.items()]
+_warned = False
 
 
 def _backend_started():
@@ -29,18 +29,35 @@ def _backend_started():
     return bool(xla_bridge is not None and getattr(xla_bridge, "_backends", None))
 
 
+def _has(flags, name):
+    return any(f.lstrip("-").split("=", 1)[0] == name for f in flags)
+
+
 def configure_cpu():
     """Adds CPU_FLAGS to XLA_FLAGS (user's own settings win). Returns the flags in force.
 
-    Safe to call more than once; a no-op (returning the current XLA_FLAGS)
-    once JAX's backends are initialised, since XLA reads flags only then.
+    Safe to call more than once. Once JAX's backend has started, XLA no longer
+    reads its flags: then it changes nothing, and warns once if a flag is missing.
     """
-    current = os.environ.get("XLA_FLAGS", "")
+    global _warned
+    flags = os.environ.get("XLA_FLAGS", "").split()
+    if os.environ.get(OPT_OUT) == "0":
+        return flags
+    missing = [name for name in CPU_FLAGS if not _has(flags, name)]
+    if not missing:
+        return flags
     if _backend_started():
-        return current.split()
-    flags = current.split()
-    for name, value in CPU_FLAGS.items():
-        if not any(f.lstrip("-").split("=", 1)[0] == name for f in flags):
-            flags.append(f"--{name}={value}")
+        if not _warned:
+            _warned = True
+            wanted = " ".join(f"--{n}={CPU_FLAGS[n]}" for n in missing)
+            warnings.warn(
+                f"JAX started before jaxdrive was imported, so XLA runs without {wanted} "
+                "(the model's convolutions are several times slower on CPU); import jaxdrive "
+                f"before the first JAX computation, or set XLA_FLAGS='{wanted}'",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+        return flags
+    flags += [f"--{name}={CPU_FLAGS[name]}" for name in missing]
     os.environ["XLA_FLAGS"] = " ".join(flags)
     return flags

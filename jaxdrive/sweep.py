@@ -16,6 +16,8 @@ import importlib
 import json
 from pathlib import Path
 
+from jaxdrive.errors import ConfigError
+
 RUN_FILE = "run.json"
 
 
@@ -33,12 +35,12 @@ def load_sweep(name):
         available = sorted(
             p.stem for p in Path(__file__).parents[1].glob("experiments/sweeps/*.py") if p.stem != "__init__"
         )
-        raise ValueError(f"unknown sweep {name!r}; available sweeps: {available}") from e
+        raise ConfigError(f"unknown sweep {name!r}; available sweeps: {available}") from e
     runs = []
 
     def add(run_name, experiment, **overrides):
         if any(r.name == run_name for r in runs):
-            raise ValueError(f"sweep {name}: run name {run_name!r} used twice")
+            raise ConfigError(f"sweep {name}: run name {run_name!r} used twice")
         runs.append(Run(run_name, experiment, overrides))
 
     module.sweep(add)
@@ -49,7 +51,7 @@ def load_experiment(experiment):
     try:
         module = importlib.import_module(f"experiments.{experiment}")
     except ModuleNotFoundError as e:
-        raise ValueError(f"unknown experiment {experiment!r} (no experiments/{experiment}.py)") from e
+        raise ConfigError(f"unknown experiment {experiment!r} (no experiments/{experiment}.py)") from e
     return module.get_config()
 
 
@@ -60,16 +62,16 @@ def apply_overrides(config, overrides):
         node = config
         for part in parents:
             if part not in node:
-                raise KeyError(f"config has no field {key!r}; fields at that level: {sorted(node.keys())}")
+                raise ConfigError(f"config has no field {key!r}; fields at that level: {sorted(node.keys())}")
             node = node[part]
         if leaf not in node:
-            raise KeyError(f"config has no field {key!r}; fields at that level: {sorted(node.keys())}")
+            raise ConfigError(f"config has no field {key!r}; fields at that level: {sorted(node.keys())}")
         if isinstance(node[leaf], tuple) and isinstance(value, list):
             value = tuple(value)
         try:
             node[leaf] = value
         except TypeError as e:
-            raise TypeError(f"config field {key!r}: {e}") from e
+            raise ConfigError(f"config field {key!r}: {e}") from e
     return config
 
 
@@ -78,7 +80,7 @@ def parse_assignments(items):
     out = {}
     for item in items:
         if "=" not in item:
-            raise ValueError(f"--set {item!r}: expected field=value")
+            raise ConfigError(f"--set {item!r}: expected field=value")
         key, raw = item.split("=", 1)
         try:
             out[key] = ast.literal_eval(raw)
@@ -87,6 +89,14 @@ def parse_assignments(items):
         if isinstance(out[key], list):
             out[key] = tuple(out[key])
     return out
+
+
+def parse_shard(text):
+    """'i/N' -> (i, N), 0 <= i < N."""
+    index, sep, count = text.partition("/")
+    if not (sep and index.isdigit() and count.isdigit() and int(index) < int(count)):
+        raise ConfigError(f"--shard={text}: expected i/N with 0 <= i < N, e.g. 0/2")
+    return int(index), int(count)
 
 
 def run_sweep(sweep, root="workdirs/sweeps", overrides=None, eval_kwargs=None, shard=(0, 1)):
@@ -136,7 +146,7 @@ def main(argv):
     from absl import flags
 
     f = flags.FLAGS
-    index, count = (int(v) for v in f.shard.split("/"))
+    index, count = parse_shard(f.shard)
     eval_kwargs = {
         "suite": f.suite,
         "tasks": f.tasks,
@@ -152,11 +162,9 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    from absl import app, flags
+    from absl import flags
 
-    from jaxdrive import runtime
-
-    runtime.configure_cpu()
+    from jaxdrive import errors
 
     flags.DEFINE_string("sweep", None, "Sweep module in experiments/sweeps/.", required=True)
     flags.DEFINE_string("root", "workdirs/sweeps", "Where the runs' work directories go.")
@@ -167,4 +175,4 @@ if __name__ == "__main__":
     flags.DEFINE_list("weathers", [], "Only these weathers.")
     flags.DEFINE_integer("episodes", None, "At most this many episodes per task, town and weather.")
     flags.DEFINE_string("shard", "0/1", "i/N: run only runs i, i+N, ... (one process per device or host).")
-    app.run(main)
+    errors.run(main)

@@ -3,6 +3,7 @@
 import pytest
 
 from jaxdrive import report, sweep
+from jaxdrive.errors import ConfigError
 
 
 def test_sweeps_list_the_papers_comparisons():
@@ -23,9 +24,9 @@ def test_overrides_are_checked():
     config = sweep.load_experiment("paper")
     sweep.apply_overrides(config, sweep.parse_assignments(["model.box_types=['small']", "batch_size=8"]))
     assert config.model.box_types == ("small",) and config.batch_size == 8
-    with pytest.raises(KeyError, match="no field 'model.heads'"):
+    with pytest.raises(ConfigError, match="no field 'model.heads'"):
         sweep.apply_overrides(config, {"model.heads": 3})
-    with pytest.raises(TypeError, match="batch_size"):
+    with pytest.raises(ConfigError, match="batch_size"):
         sweep.apply_overrides(config, {"batch_size": "big"})
     with pytest.raises(ValueError, match="unknown sweep 'nope'"):
         sweep.load_sweep("nope")

@@ -14,12 +14,12 @@ sources never share a directory. Read it back with
 """
 
 import json
-import sys
 from pathlib import Path
 
 from absl import app, flags
 
 from data_pipelines.corl2017 import corl2017_dataset_builder as builder_lib
+from jaxdrive import errors
 
 _MANUAL_DIR = flags.DEFINE_string(
     "manual_dir", None, "Folder of data_*.h5 files, or one with SeqTrain/ and SeqVal/ inside."
@@ -37,7 +37,7 @@ _OVERWRITE = flags.DEFINE_bool("overwrite", False, "Rebuild even if the dataset 
 def main(argv):
     del argv
     if not _MANUAL_DIR.value:
-        sys.exit("--manual_dir is required (make data MANUAL_DIR=DIR DATA_DIR=OUT)")
+        raise app.UsageError("--manual_dir is required (make data MANUAL_DIR=DIR DATA_DIR=OUT)")
     try:
         builder = builder_lib.prepare(
             _MANUAL_DIR.value,
@@ -47,7 +47,8 @@ def main(argv):
             overwrite=_OVERWRITE.value,
         )
     except (builder_lib.BadFilesError, FileNotFoundError, ValueError) as e:
-        sys.exit(f"error: {e}")
+        # Also those raised inside TFDS for a folder it cannot build from.
+        raise errors.JaxdriveError(str(e)) from e
     out = Path(builder.data_dir)
     for name, split in builder.info.splits.items():
         print(f"{name}: {split.num_examples} examples in {split.num_shards} shard(s)")
@@ -65,4 +66,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    errors.run(main)

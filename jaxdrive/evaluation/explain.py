@@ -125,18 +125,16 @@ def load_image_as_frame(path):
 
 
 def main(argv):
-    from absl import flags
+    from absl import app, flags
 
     from jaxdrive.evaluation import restore
 
     f = flags.FLAGS
     if not f.image and not f.h5:
-        raise ValueError("give --image=FILE (any picture) or --h5=FILE (a CoRL2017 file) to explain")
+        raise app.UsageError("give --image=FILE (any picture) or --h5=FILE (a CoRL2017 file) to explain")
+    frames = [load_image_as_frame(image) for image in f.image]
     config, apply_fn, params, step = restore.load_model(f.workdir, f.checkpoint)
     del config
-    frames = []
-    for image in f.image:
-        frames.append(load_image_as_frame(image))
     if f.h5:
         rgb, _ = corl2017.read_file(f.h5)
         idx = [int(i) for i in f.frames] if f.frames else list(range(0, len(rgb), max(1, len(rgb) // 4)))[:4]
@@ -147,11 +145,9 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    from absl import app, flags
+    from absl import flags
 
-    from jaxdrive import runtime
-
-    runtime.configure_cpu()
+    from jaxdrive import errors
 
     flags.DEFINE_string("workdir", None, "Training work directory.", required=True)
     flags.DEFINE_integer("checkpoint", None, "Step (default: the latest).")
@@ -159,4 +155,4 @@ if __name__ == "__main__":
     flags.DEFINE_string("h5", None, "A CoRL2017 HDF5 file whose frames to explain.")
     flags.DEFINE_list("frames", [], "Frame indices in --h5 (default: four spread over the file).")
     flags.DEFINE_string("out", None, "Output folder (default: WORKDIR/explanations).")
-    app.run(main)
+    errors.run(main)

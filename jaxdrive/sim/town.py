@@ -14,6 +14,8 @@ import functools
 
 import numpy as np
 
+from jaxdrive import errors
+
 LANE_WIDTH = 4.0  # m; a road is two lanes, so the road edge is 4 m from its centre line
 ROAD_HALF = LANE_WIDTH
 SIDEWALK_OUTER = 7.0  # m from the centre line
@@ -81,7 +83,7 @@ TOWN_NAMES = tuple(TOWN_SPECS)  # index = town id in the simulator state
 TRAIN_TOWN = TOWN1.name  # CoRL2017 trains in Town01; every other town is a "new town"
 
 
-class UnknownTownError(ValueError):
+class UnknownTownError(errors.JaxdriveError, ValueError):
     pass
 
 

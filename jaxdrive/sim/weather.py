@@ -7,6 +7,8 @@ weathers batch together and the renderer gathers its row.
 
 import numpy as np
 
+from jaxdrive import errors
+
 # CARLA number -> (name, parameters). Colours are linear RGB in [0, 1]; the sun
 # direction is given as elevation and azimuth (degrees, azimuth from +x, ccw).
 _WEATHERS = {
@@ -142,7 +144,7 @@ for _p in PARAMS:
 NUM_PARAMS = _start
 
 
-class UnknownWeatherError(ValueError):
+class UnknownWeatherError(errors.JaxdriveError, ValueError):
     pass
 
 
