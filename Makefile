@@ -75,5 +75,6 @@ report: $(STAMP)
 explain: $(STAMP)
 	$(PY) -m jaxdrive.evaluation.explain --workdir=$(WORKDIR) $(if $(IMAGE),--image=$(IMAGE)) $(if $(H5),--h5=$(H5)) $(ARGS)
 
+# Training runs and fresh benchmark output; the kept records (benchmarks/records/) stay.
 clean:
-	rm -rf workdirs benchmarks/results/*.json
+	rm -rf workdirs benchmarks/results/*/ benchmarks/results/*.json

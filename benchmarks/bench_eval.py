@@ -3,22 +3,19 @@
 A batch of 64 episodes of every task, both towns and all weathers (as `make
 eval` batches them) is driven for a fixed number of steps; frames/s after the
 first (compiling) chunk are compared with the bare inference images/s of the
-same model at the same batch (upsampling included). Writes
-benchmarks/results/eval.json.
+same model at the same batch (upsampling included). Prints the results as
+JSON (`make bench` files them with the others).
 
     python -m benchmarks.bench_eval
 """
 
 import json
-from pathlib import Path
 
 import jax
 
 from experiments import paper
 from jaxdrive import models
 from jaxdrive.evaluation import closed_loop, evaluate, suites
-
-RESULTS = Path(__file__).parent / "results" / "eval.json"
 
 
 def run(batch=64, steps=150, chunk=50):
@@ -48,8 +45,6 @@ def run(batch=64, steps=150, chunk=50):
         "episodes_per_s_if_all_time_out": steady / float(scenarios.timeout_steps.mean()),
         "device": jax.devices()[0].device_kind,
     }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=1))
     return result
 
 

@@ -3,7 +3,8 @@
 Builds a corl2017 dataset from synthetic CoRL2017 files (or `--manual_dir`),
 then times the training pipeline (batch 64) with 0 and 2 grain workers, with
 and without CIL augmentation; augmentation is timed as the jitted function on
-a batch, on whatever device JAX has. Writes benchmarks/results/input.json.
+a batch, on whatever device JAX has. Prints the results as JSON (`make bench`
+files them with the others).
 
     python -m benchmarks.bench_input [--manual_dir=DIR] [--batches=N]
 """
@@ -15,8 +16,6 @@ import platform
 import tempfile
 import time
 from pathlib import Path
-
-RESULTS = Path(__file__).parent / "results" / "input.json"
 
 
 def _config(manual_dir, data_dir, batch_size, num_workers):
@@ -134,11 +133,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--manual_dir", default=None)
     parser.add_argument("--batches", type=int, default=60)
-    parser.add_argument("--out", default=str(RESULTS))
     args = parser.parse_args()
     result = run(manual_dir=args.manual_dir, num_batches=args.batches)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))
 
 

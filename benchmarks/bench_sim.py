@@ -6,7 +6,7 @@ Times, on whatever device JAX has (all jitted, compilation excluded):
 - env: `env.step` driven by the expert, with traffic (navigation_dynamic, town1), no rendering;
 - collect: what the collector does per frame (expert + noise + observe + step);
 and estimates the time to collect 100,000 frames at the batch-64 collect rate.
-Writes benchmarks/results/sim.json.
+Prints the results as JSON (`make bench` files them with the others).
 
     python -m benchmarks.bench_sim
 """
@@ -15,9 +15,7 @@ import json
 import os
 import platform
 import time
-from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results" / "sim.json"
 STEPS = 50  # steps per timed scan
 
 
@@ -115,7 +113,4 @@ def run():
 
 
 if __name__ == "__main__":
-    r = run()
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(r, indent=2))
-    print(json.dumps(r, indent=2))
+    print(json.dumps(run(), indent=2))

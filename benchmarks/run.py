@@ -1,10 +1,10 @@
 """`make bench`: speed of the paper's model and its surroundings, as JSON and a table.
 
     python -m benchmarks.run [--only=model,roi,matmul,input,sim,eval] [--rounds=N]
-                             [--no-torch] [--no-bf16] [--plain-xla] [--tag=NAME]
+                             [--no-torch] [--no-bf16] [--plain-xla]
 
-Writes benchmarks/results/<part>.json and benchmarks/results/summary.json and
-prints one table. JAX runs with the XLA flags the library sets on import
+Writes benchmarks/results/<machine>_<UTC time>/<part>.json and summary.json
+there, and prints one table. JAX runs with the XLA flags the library sets on import
 (`jaxdrive.runtime`) unless --plain-xla. The PyTorch reference
 (benchmarks/torch_reference.py, the optional `bench` dependency group) is
 timed in the same process, alternating with JAX, so its ratio holds on a
@@ -17,6 +17,7 @@ import importlib.util
 import json
 import os
 import platform
+import re
 import time
 import traceback
 from pathlib import Path
@@ -35,7 +36,6 @@ def _parse(argv=None):
     p.add_argument("--no-torch", action="store_true", help="skip the PyTorch reference")
     p.add_argument("--no-bf16", action="store_true", help="skip the bfloat16 JAX model")
     p.add_argument("--plain-xla", action="store_true", help="XLA defaults, no configure_cpu()")
-    p.add_argument("--tag", default="", help="suffix for result file names")
     args = p.parse_args(argv)
     args.only = [s for s in args.only.split(",") if s]
     unknown = set(args.only) - set(PARTS)
@@ -74,37 +74,30 @@ def _device_info():
     }
 
 
-def _optional(module, notes):
-    """Imports benchmarks.<module> and calls run(); None and a note if missing or failing."""
-    if importlib.util.find_spec(f"benchmarks.{module}") is None:
-        notes.append(f"{module}: benchmarks/{module}.py not present, skipped")
-        return None
+def _part(name, run, notes):
+    """run() of one part; None and a note if it fails (the other parts still run)."""
     try:
-        return importlib.import_module(f"benchmarks.{module}").run()
-    except Exception as e:  # a neighbour's benchmark must not sink the whole run
-        notes.append(f"{module}: failed ({type(e).__name__}: {e}), skipped")
+        return run()
+    except Exception as e:
+        notes.append(f"{name}: failed ({type(e).__name__}: {e}), skipped")
         traceback.print_exc()
         return None
 
 
-def _closed_loop_eval(notes):
-    """Hook: closed-loop evaluation episodes/s (jaxdrive.evaluation, benchmarks/bench_eval.py)."""
-    if importlib.util.find_spec("jaxdrive.evaluation") is None:
-        notes.append("eval: closed-loop evaluation episodes/s not available yet "
-                     "(no jaxdrive.evaluation)")
-        return None
-    if importlib.util.find_spec("benchmarks.bench_eval") is None:
-        notes.append("eval: closed-loop evaluation episodes/s not available yet "
-                     "(no benchmarks/bench_eval.py)")
-        return None
-    return _optional("bench_eval", notes)
+def run_folder(device, started):
+    """benchmarks/results/<machine>_<UTC time>/: where this run's files go.
 
-
-def _write(name, result, tag):
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"{name}{'_' + tag if tag else ''}.json"
-    path.write_text(json.dumps(result, indent=2, default=float))
-    return path
+    The machine is the accelerator's kind, or the CPU's model and core count,
+    e.g. 'intel-xeon-2cpu_2026-12-13T2312Z'.
+    """
+    if device["backend"] == "cpu":
+        words = re.sub(r"\(r\)|\(tm\)|@.*|\b(processor|cpu)\b", " ", device["cpu"].lower()).split()
+        machine = "-".join(words + [f"{device['cpu_count']}cpu"])
+    else:
+        machine = f"{device['device_count']}x-{device['device_kind'].lower()}"
+    machine = re.sub(r"[^a-z0-9.-]+", "-", machine).strip("-")
+    stamp = started.replace(":", "")[: len("2026-12-13T2312")] + "Z"
+    return RESULTS / f"{machine}_{stamp}"
 
 
 def _find(d, *keys, default=None):
@@ -195,8 +188,6 @@ def main(argv=None):
     notes = []
     if args.plain_xla:  # jaxdrive.runtime.OPT_OUT, set before jaxdrive's import sets the flags
         os.environ["JAXDRIVE_CPU_FLAGS"] = "0"
-    from experiments import paper  # noqa: F401  (the default experiment)
-
     config = importlib.import_module(f"experiments.{args.experiment}").get_config()
     with_torch = not args.no_torch and _have_torch()
     if not args.no_torch and not with_torch:
@@ -205,35 +196,35 @@ def main(argv=None):
                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     from benchmarks import bench_model, matmul_peak
 
-    if "matmul" in args.only:
-        summary["matmul"] = matmul_peak.run(with_torch=with_torch)
-    if "model" in args.only:
-        summary["model"] = bench_model.run(
+    parts = {
+        "matmul": lambda: matmul_peak.run(with_torch=with_torch),
+        "model": lambda: bench_model.run(
             config, args.batch, args.rounds, args.steps_per_round, with_torch, not args.no_bf16
-        )
-        _write("model", summary["model"], args.tag)
-    if "profile" in args.only:
-        from benchmarks import profile_step
-
-        summary["profile"] = profile_step.run(config, args.batch)
-        _write("profile", summary["profile"], args.tag)
-    if "roi" in args.only:
-        summary["roi"] = bench_model.roi_pool_op(bench_model._spec(config), args.batch)
-    if "input" in args.only:
-        summary["input"] = _optional("bench_input", notes)
-    if "sim" in args.only:
-        summary["sim"] = _optional("bench_sim", notes)
-    if "eval" in args.only:
-        summary["eval"] = _closed_loop_eval(notes)
-    if "matmul" in args.only and "model" in args.only:
+        ),
+        "profile": lambda: importlib.import_module("benchmarks.profile_step").run(config, args.batch),
+        "roi": lambda: bench_model.roi_pool_op(bench_model._spec(config), args.batch),
+        "input": lambda: importlib.import_module("benchmarks.bench_input").run(),
+        "sim": lambda: importlib.import_module("benchmarks.bench_sim").run(),
+        "eval": lambda: importlib.import_module("benchmarks.bench_eval").run(),
+    }
+    for name in PARTS:
+        if name in args.only:
+            summary[name] = _part(name, parts[name], notes)
+    if "matmul" in args.only and "model" in args.only and summary["matmul"]:
+        # The peak again after the model: how much the machine's load moved meanwhile.
         summary["matmul"] = {**summary["matmul"], **{
             f"after_{k}": v for k, v in matmul_peak.run(with_torch=with_torch).items()
             if k.startswith("peak")}}  # fmt: skip
+    folder = run_folder(summary["device"], summary["started"])
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in PARTS:
+        if summary.get(name) is not None:
+            (folder / f"{name}.json").write_text(json.dumps(summary[name], indent=2, default=float))
     text = table(summary)
     summary["table"] = text.splitlines()
-    path = _write("summary", summary, args.tag)
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     print(text)
-    print(f"results: {path}")
+    print(f"results: {folder}")
 
 
 if __name__ == "__main__":

@@ -3,13 +3,13 @@
 # collect (or reuse) a simulator dataset, train `paper` and `no_attention` on it,
 # drive the corl2017 suite with both, write the report.
 #
-#   bash benchmarks/gpu_reproduce.sh            # defaults below
-#   EPISODES=400 STEPS=6000 bash benchmarks/gpu_reproduce.sh
+#   bash experiments/sweeps/gpu_reproduce.sh            # defaults below
+#   EPISODES=400 STEPS=6000 bash experiments/sweeps/gpu_reproduce.sh
 #
 # Needs a CUDA build of jaxlib in .venv (pip install -c requirements.lock "jax[cuda12]"
 # with the same jax version); on a CPU this runs too, very slowly.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 make install
 
 EPISODES=${EPISODES:-300}        # x 2 files x 200 frames = 120k frames
