@@ -65,13 +65,13 @@ class JaxModel:
         import jax.numpy as jnp
         import optax
 
-        from jaxdrive import models, train
+        from jaxdrive import losses, models, train, train_state
 
         self.config = config
         apply_fn, params = models.create(config, jax.random.PRNGKey(config.seed))
         self.spec, self.params = apply_fn.spec, params
         raw = apply_fn.raw
-        tx = train.create_optimizer(config)
+        tx = train_state.create_optimizer(config)
         self.images = jnp.asarray(batch["images"])
         self.command = jnp.asarray(batch["command"])
         self.steer = jnp.asarray(batch["steer"])
@@ -84,7 +84,7 @@ class JaxModel:
             params, opt_state = state
 
             def loss_fn(p):
-                return train.steer_loss(raw(p, images, command), steer)
+                return losses.steer_loss(raw(p, images, command), steer)
 
             loss, grads = jax.value_and_grad(loss_fn)(params)
             updates, opt_state = tx.update(grads, opt_state, params)
@@ -98,7 +98,7 @@ class JaxModel:
         )  # fmt: skip
 
         # The project's own train_step: stored frames in, upsampled to 264 x 600 inside.
-        _, _, tstate = train.create_train_state(config, jax.random.PRNGKey(config.seed))
+        tstate = train_state.create_train_state(config, jax.random.PRNGKey(config.seed))
         self.tstate = tstate
         self.frames_batch = {
             "frames": jnp.asarray(batch["frames"]),
@@ -108,7 +108,7 @@ class JaxModel:
         self.key = jax.random.PRNGKey(1)
         self.train_step = self._compile(
             "train_step_frames",
-            jax.jit(functools.partial(train.train_step, raw, tx, config), donate_argnums=(0,)),
+            jax.jit(functools.partial(train.train_step, config), donate_argnums=(0,)),
             tstate, self.frames_batch, self.key,
         )  # fmt: skip
 
@@ -197,7 +197,7 @@ def bf16_effect(config, batch):
     import jax
     import jax.numpy as jnp
 
-    from jaxdrive import models, train
+    from jaxdrive import losses, models
 
     out = {}
     results = {}
@@ -209,7 +209,7 @@ def bf16_effect(config, batch):
 
         def loss_fn(p, apply_raw=apply_fn.raw, images=images, command=command):
             o = apply_raw(p, images, command)
-            return train.steer_loss(o, jnp.asarray(batch["steer"])), o
+            return losses.steer_loss(o, jnp.asarray(batch["steer"])), o
 
         (loss, o), grads = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(params)
         results[dtype] = (np.asarray(o["steer"]), np.asarray(o["attention"]), float(loss), grads)
@@ -253,9 +253,7 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
     torch_model = None
     if with_torch:
         device = _torch_device()
-        torch_model = TorchModel(
-            jax_fp32.spec, jax_fp32.params, batch, config.learning_rate, device
-        )
+        torch_model = TorchModel(jax_fp32.spec, jax_fp32.params, batch, config.learning_rate, device)
         result["compile_s"]["torch_float32"] = torch_model.compile_s
         result["torch"] = {
             "version": torch_model.torch.__version__,
