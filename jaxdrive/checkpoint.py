@@ -15,10 +15,12 @@ import jax
 import ml_collections
 import orbax.checkpoint as ocp
 
+from jaxdrive import errors
+
 CHECKPOINT_DIR = "checkpoints"
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(errors.JaxdriveError, RuntimeError):
     """A missing, damaged or incompatible checkpoint; the message names the path."""
 
 

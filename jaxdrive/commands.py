@@ -7,6 +7,8 @@ those of column 24 of the CARLA CoRL2017 `targets` array.
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrive import errors
+
 # code -> head index. Code 0 appears in some CoRL2017 files and means follow lane.
 COMMAND_TO_HEAD = {0: 0, 2: 0, 3: 1, 4: 2, 5: 3}
 HEAD_NAMES = ("follow", "left", "right", "straight")
@@ -22,7 +24,7 @@ for _code, _head in COMMAND_TO_HEAD.items():
     _LOOKUP[_code] = _head
 
 
-class UnknownCommandError(ValueError):
+class UnknownCommandError(errors.JaxdriveError, ValueError):
     """A command code outside the CoRL2017 table."""
 
 

@@ -77,3 +77,19 @@ def test_only_deliberate_errors_count_as_the_users():
     # A failing expression in project code (unpacking a 1-tuple) is a bug.
     assert not errors.is_user_error(_error_of(roi.roi_grid, (1,)))
     assert not errors.is_user_error(_error_of(int, "x"))  # raised outside the project
+
+
+def test_the_projects_error_classes_are_jaxdrive_errors_and_keep_their_base():
+    from data_pipelines.corl2017 import corl2017_dataset_builder
+    from jaxdrive import checkpoint, commands
+    from jaxdrive.data import corl2017
+    from jaxdrive.sim import scenarios
+
+    for cls, base in [
+        (checkpoint.CheckpointError, RuntimeError),
+        (scenarios.UnknownTaskError, ValueError),
+        (commands.UnknownCommandError, ValueError),
+        (corl2017.CorruptFileError, ValueError),
+        (corl2017_dataset_builder.BadFilesError, ValueError),
+    ]:
+        assert issubclass(cls, errors.JaxdriveError) and issubclass(cls, base), cls

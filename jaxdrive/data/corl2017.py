@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrive import commands as commands_lib
+from jaxdrive import errors
 
 FRAME_SHAPE = (88, 200, 3)
 NUM_TARGETS = 28
@@ -54,7 +55,7 @@ COLUMN = {name: i for i, name in enumerate(TARGET_COLUMNS)}
 assert len(TARGET_COLUMNS) == NUM_TARGETS
 
 
-class CorruptFileError(ValueError):
+class CorruptFileError(errors.JaxdriveError, ValueError):
     """A CoRL2017 file that cannot be used; the message names file, field and expectation."""
 
     def __init__(self, path, field, problem):

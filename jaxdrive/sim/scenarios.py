@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrive import errors
 from jaxdrive.sim import dynamics, env, traffic
 from jaxdrive.sim import route as route_lib
 from jaxdrive.sim import town as town_lib
@@ -35,8 +36,8 @@ _LENGTHS = {
 }
 
 
-class UnknownTaskError(ValueError):
-    pass
+class UnknownTaskError(errors.JaxdriveError, ValueError):
+    """A task name outside `TASKS`."""
 
 
 def _check_task(task):
