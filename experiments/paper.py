@@ -62,6 +62,9 @@ def get_config(arg=None):
     c.data.corl2017_dir = ""
     # Where built datasets (TFDS array_record shards) go.
     c.data.data_dir = "data/tfds"
+    # The name of the dataset built there: corl2017/<dataset_name>, e.g. 'sim_town1'.
+    # Empty: 'carla' for the CARLA dataset (SeqTrain/ inside), else the folder's hash name.
+    c.data.dataset_name = ""
     c.data.drop_noisy = False  # drop frames recorded under injected steering noise
     c.data.balance_commands = False
     c.data.augment = False  # CIL-style photometric augmentation, on device

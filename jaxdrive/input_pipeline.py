@@ -17,7 +17,9 @@ A batch is a dict of numpy arrays:
 Each data folder (`config.data.corl2017_dir`, or the folders given: the
 simulator's collection, DAgger rounds) is built into `config.data.data_dir`
 on first use (`data_pipelines.corl2017.prepare`), then read from its
-array_record shards; the splits of several folders are concatenated.
+array_record shards; the splits of several folders are concatenated. The
+folders' datasets are named after `config.data.dataset_name` (`dataset_names`);
+empty, `carla` for the CARLA dataset and the folder's hash name otherwise.
 Training order: a seeded global shuffle of the kept examples, reshuffled
 every epoch (or, with `balance_commands`, one shuffled stream per head
 mixed in equal shares); batch k is the same whatever `num_workers` is, so
@@ -179,6 +181,18 @@ def _split(builders, split, drop_noisy):
     return source, index, kept_examples(index, drop_noisy)
 
 
+def dataset_names(name, count):
+    """The TFDS config names of an experiment's `count` data folders.
+
+    '' (derive each from its folder) for every folder when `name` is empty;
+    else `name` for the first folder and `name_1`, `name_2`, ... for the
+    others (the simulator's coverage routes, `data_sources.folders`).
+    """
+    if not name:
+        return [""] * count
+    return [name] + [f"{name}_{k}" for k in range(1, count)]
+
+
 def create_datasets(config, shard_index=0, shard_count=1, folders=None, train_only=(), seed_offset=0):
     """Builds the datasets if missing, then returns the grain pipelines (module docstring).
 
@@ -200,14 +214,16 @@ def create_datasets(config, shard_index=0, shard_count=1, folders=None, train_on
             "e.g. make train "
             "ARGS='--config.data.corl2017_dir=/path/to/CORL2017ImitationLearningData'"
         )
+    names = dataset_names(data.get("dataset_name", ""), len(folders))
     builders = [
         corl2017_tfds.prepare(
             folder,
             data.data_dir,
             validation_fraction=data.validation_fraction,
             skip_bad_files=data.get("skip_bad_files", False),
+            name=name,
         )
-        for folder in folders
+        for folder, name in zip(folders, names, strict=True)
     ] + [corl2017_tfds.prepare(folder, data.data_dir, validation_fraction=0.0) for folder in train_only]
     bs = config.batch_size
     global_bs = bs * shard_count

@@ -1,9 +1,12 @@
 """The corl2017 TFDS dataset; importing this package registers it with TFDS."""
 
 from data_pipelines.corl2017.corl2017_dataset_builder import (
+    CARLA,
     BadFilesError,
     Builder,
     Corl2017Config,
+    check_name,
+    config_for,
     dataset_dir,
     load_example_index,
     prepare,
@@ -12,12 +15,15 @@ from data_pipelines.corl2017.corl2017_dataset_builder import (
 )
 
 __all__ = [
+    "CARLA",
     "BadFilesError",
     "Builder",
     "Corl2017Config",
     "dataset_dir",
     "load_example_index",
     "prepare",
+    "check_name",
+    "config_for",
     "source_config",
     "split_files",
 ]

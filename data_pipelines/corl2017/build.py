@@ -1,14 +1,16 @@
 """Builds the corl2017 dataset from a folder of CoRL2017 HDF5 files (TFDS Python API, no TF).
 
-    python -m data_pipelines.corl2017.build --manual_dir=DIR --data_dir=OUT [--skip_bad_files]
-    make data MANUAL_DIR=DIR DATA_DIR=OUT [ARGS=--skip_bad_files]
+    python -m data_pipelines.corl2017.build --manual_dir=DIR --data_dir=OUT [--name=NAME] [--skip_bad_files]
+    make data MANUAL_DIR=DIR DATA_DIR=OUT [ARGS='--name=NAME --skip_bad_files']
 
-The dataset lands in OUT/corl2017/<source config>/1.0.0/ (printed at the end);
-the config name is the folder's name plus a hash of its real path, so two
-sources never share a directory. Read it back with
+The dataset lands in OUT/corl2017/<config>/1.0.0/ (printed at the end, with
+how to read it back). The config is `carla`, the default, for the CARLA
+dataset (a folder with SeqTrain/), else --name, else the folder's name plus a
+hash of its real path, so two unnamed sources never share a directory:
 
     import data_pipelines.corl2017  # registers 'corl2017'
-    tfds.data_source("corl2017/<source config>", data_dir=OUT, split="train")
+    tfds.data_source("corl2017", data_dir=OUT, split="train")  # carla
+    tfds.data_source("corl2017/NAME", data_dir=OUT, split="train")
 
 (`tfds build` also works where TensorFlow is installed; it is not needed here.)
 """
@@ -31,6 +33,9 @@ _VALIDATION_FRACTION = flags.DEFINE_float(
 _SKIP_BAD_FILES = flags.DEFINE_bool(
     "skip_bad_files", False, "Leave out files that fail validation (listed in skipped_files.json)."
 )
+_NAME = flags.DEFINE_string(
+    "name", "", "The dataset's config name, e.g. sim_town1; empty: carla for SeqTrain/, else a hash name."
+)
 _OVERWRITE = flags.DEFINE_bool("overwrite", False, "Rebuild even if the dataset exists.")
 
 
@@ -45,6 +50,7 @@ def main(argv):
             validation_fraction=_VALIDATION_FRACTION.value,
             skip_bad_files=_SKIP_BAD_FILES.value,
             overwrite=_OVERWRITE.value,
+            name=_NAME.value,
         )
     except (builder_lib.BadFilesError, FileNotFoundError, ValueError) as e:
         # Also those raised inside TFDS for a folder it cannot build from.
@@ -59,9 +65,15 @@ def main(argv):
         for f in r["files"]:
             print(f"  {f['file']}: field '{f['field']}': {f['problem']}")
     print(f"dataset: {out}")
-    print(
-        f"read with: tfds.data_source('corl2017/{builder.builder_config.name}', "
-        f"data_dir='{_DATA_DIR.value}', split='train') after `import data_pipelines.corl2017`"
+    print(f"read with: {read_snippet(builder.builder_config.name, _DATA_DIR.value)}")
+
+
+def read_snippet(config_name, data_dir):
+    """The line that reads the `train` split of config `config_name` under `data_dir`."""
+    name = "corl2017" if config_name == builder_lib.CARLA else f"corl2017/{config_name}"
+    return (
+        f"tfds.data_source({name!r}, data_dir={str(data_dir)!r}, split='train') "
+        "after `import data_pipelines.corl2017`"
     )
 
 

@@ -18,13 +18,18 @@ One example is one frame: `frame` uint8 [88, 200, 3], the named targets, the
 whole 28-column `targets` row, and `file` / `frame_index` to trace it to its
 source. Every file is validated before anything is written; see `Builder`.
 
-Each source gets its own BuilderConfig, named by `source_config` after the
-folder and a hash of its absolute path, so two sources never share a dataset
-directory: `<data_dir>/corl2017/<config name>/<version>/`. Use `prepare`
-(or `python -m data_pipelines.corl2017.build`); read back with
+Configs (`config_for`), each in `<data_dir>/corl2017/<config name>/<version>/`:
+  * `carla`, the default: the real CoRL2017 dataset, a folder with SeqTrain/;
+  * a name the experiment chooses (`prepare(..., name="sim_town1")`, i.e.
+    `config.data.dataset_name`), e.g. for the simulator's collection;
+  * otherwise the folder's name and a hash of its real path (`source_config`),
+    so two arbitrary folders never share a dataset directory.
+A config remembers the folder it was built from and refuses another one.
+Use `prepare` (or `python -m data_pipelines.corl2017.build`); read back with
 
     import data_pipelines.corl2017  # registers 'corl2017' with TFDS
-    tfds.data_source(f"corl2017/{config_name}", data_dir=data_dir, split="train")
+    tfds.data_source("corl2017", data_dir=data_dir, split="train")  # carla
+    tfds.data_source("corl2017/sim_town1", data_dir=data_dir, split="train")
 """
 
 import dataclasses
@@ -41,6 +46,7 @@ from absl import logging
 from etils import epath
 
 from data_pipelines.corl2017 import tfds_patches
+from jaxdrive import errors
 from jaxdrive.data import corl2017
 
 VERSION = tfds.core.Version("1.0.0")
@@ -64,6 +70,8 @@ SOURCE_MANIFEST = "source_files.json"
 # so the input pipeline can filter and balance without reading frames.
 EXAMPLE_INDEX = "example_index.npz"
 COL = corl2017.COLUMN
+CARLA = "carla"  # the default config: the real CoRL2017 dataset (SeqTrain/, SeqVal/)
+_NAME = re.compile(r"[a-z0-9][a-z0-9_]*")
 
 
 def split_files(folder, validation_fraction):
@@ -92,12 +100,56 @@ def _uses_fraction(folder):
     return not (Path(folder) / "SeqTrain").is_dir()
 
 
+def check_name(name):
+    """Raises ConfigError unless `name` can name a config (lower case, digits, '_')."""
+    if not _NAME.fullmatch(name):
+        raise errors.ConfigError(
+            f"dataset name {name!r}: expected lower-case letters, digits and '_', e.g. 'sim_town1'"
+        )
+
+
 @dataclasses.dataclass(eq=False)
 class Corl2017Config(tfds.core.BuilderConfig):
     """One source folder. `source_dir` empty: the download config's manual_dir as given."""
 
     source_dir: str = ""
     validation_fraction: float = 0.1
+
+
+CARLA_CONFIG = Corl2017Config(
+    name=CARLA,
+    description="The CARLA CoRL2017 imitation-learning dataset: SeqTrain/ is train, SeqVal/ validation.",
+)
+
+
+def config_for(manual_dir, validation_fraction=0.1, name=""):
+    """The BuilderConfig of the dataset built from `manual_dir`.
+
+    `name` given: that config (`carla` only for a folder with SeqTrain/).
+    Otherwise `carla` for a folder with SeqTrain/, else `source_config`.
+    """
+    if name:
+        check_name(name)
+    if name == CARLA or (not name and not _uses_fraction(manual_dir)):
+        if _uses_fraction(manual_dir):
+            raise errors.ConfigError(
+                f"dataset name {CARLA!r} is the CARLA dataset, a folder with SeqTrain/ inside; "
+                f"{manual_dir} has none: choose another name"
+            )
+        return CARLA_CONFIG
+    if not name:
+        return source_config(manual_dir, validation_fraction)
+    real = os.path.realpath(manual_dir)
+    return Corl2017Config(
+        name=name,
+        description=f"CoRL2017-layout files from {real}" + _fraction_note(real, validation_fraction),
+        source_dir=real,
+        validation_fraction=float(validation_fraction),
+    )
+
+
+def _fraction_note(folder, validation_fraction):
+    return f" (validation_fraction={validation_fraction})" if _uses_fraction(folder) else ""
 
 
 def source_config(manual_dir, validation_fraction=0.1):
@@ -111,8 +163,7 @@ def source_config(manual_dir, validation_fraction=0.1):
     name = f"{slug}_{hashlib.sha1(key.encode()).hexdigest()[:10]}"
     return Corl2017Config(
         name=name,
-        description=f"CoRL2017-layout files from {real}"
-        + (f" (validation_fraction={validation_fraction})" if _uses_fraction(real) else ""),
+        description=f"CoRL2017-layout files from {real}" + _fraction_note(real, validation_fraction),
         source_dir=real,
         validation_fraction=float(validation_fraction),
     )
@@ -133,6 +184,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
 
     VERSION = VERSION
     RELEASE_NOTES = RELEASE_NOTES
+    BUILDER_CONFIGS = [CARLA_CONFIG]  # the first is what `tfds.data_source("corl2017")` reads
     MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
     # Where TFDS finds this code, checksums.tsv, README.md and CITATIONS.bib. Set
     # explicitly: TFDS's lookup through importlib.resources fails when the
@@ -182,17 +234,18 @@ class Builder(tfds.core.GeneratorBasedBuilder):
     def _source_dir(self, dl_manager):
         config = self.builder_config
         manual = Path(dl_manager.manual_dir)
-        if config is not None and config.source_dir:
-            if os.path.realpath(manual) != config.source_dir:
-                raise ValueError(
-                    f"config {config.name} is for {config.source_dir}, but the manual dir is "
-                    f"{manual}; use source_config(manual_dir) to name the dataset"
-                )
+        if config.source_dir and os.path.realpath(manual) != config.source_dir:
+            raise ValueError(
+                f"config {config.name} is for {config.source_dir}, but the manual dir is "
+                f"{manual}; use config_for(manual_dir) to name the dataset"
+            )
+        if config.name == CARLA and _uses_fraction(manual):
+            raise ValueError(f"config {CARLA} is the CARLA dataset, but {manual} has no SeqTrain/ inside")
         return manual
 
     def _split_generators(self, dl_manager):
         source = self._source_dir(dl_manager)
-        fraction = self.builder_config.validation_fraction if self.builder_config else 0.1
+        fraction = self.builder_config.validation_fraction
         train, val = split_files(source, fraction)
         splits = {"train": train, "validation": val}
         good, bad = validate_files([f for files in splits.values() for f in files])
@@ -273,7 +326,7 @@ def load_example_index(builder, split):
         return {"command": z[f"{split}/command"], "noise": z[f"{split}/noise"]}
 
 
-class BadFilesError(ValueError):
+class BadFilesError(errors.JaxdriveError, ValueError):
     """Some source files failed validation; the message lists each with its problem."""
 
     def __init__(self, bad):
@@ -316,20 +369,22 @@ def skipped_report(bad):
     return {"skipped_files": len(files), "skipped_frames": sum(f["frames"] for f in files), "files": files}
 
 
-def dataset_dir(manual_dir, data_dir, validation_fraction=0.1):
+def dataset_dir(manual_dir, data_dir, validation_fraction=0.1, name=""):
     """Where `prepare` puts the dataset built from `manual_dir`."""
-    config = source_config(manual_dir, validation_fraction)
+    config = config_for(manual_dir, validation_fraction, name)
     return Path(data_dir) / "corl2017" / config.name / str(VERSION)
 
 
-def prepare(manual_dir, data_dir, validation_fraction=0.1, skip_bad_files=False, overwrite=False):
+def prepare(manual_dir, data_dir, validation_fraction=0.1, skip_bad_files=False, overwrite=False, name=""):
     """Builds (once) and returns the builder of the dataset made from `manual_dir`.
 
-    A dataset already built for this source is reused after checking that the
-    source's files (names and sizes) are still those it was built from.
+    name: the config's name (see `config_for`); '' for `carla` or the folder's hash name.
+    A dataset already built under this config is reused after checking that it
+    was built from this folder and that the folder's files (names and sizes)
+    are still those it was built from.
     """
     split_files(manual_dir, validation_fraction)  # a clear error for a missing or empty folder
-    config = source_config(manual_dir, validation_fraction)
+    config = config_for(manual_dir, validation_fraction, name)
     builder = Builder(
         config=config,
         data_dir=os.fspath(data_dir),
@@ -354,7 +409,15 @@ def _check_source_unchanged(builder, manual_dir, validation_fraction):
     path = Path(builder.data_dir) / SOURCE_MANIFEST
     if not path.exists():
         return
-    recorded = json.loads(path.read_text())["splits"]
+    manifest = json.loads(path.read_text())
+    built_from, real = manifest["source_dir"], os.path.realpath(manual_dir)
+    if built_from != real:
+        raise ValueError(
+            f"dataset corl2017/{builder.builder_config.name} in {builder.data_dir} was built from "
+            f"{built_from}, not {real}: give this folder another dataset name "
+            "(config.data.dataset_name, build.py --name) or rebuild it with --overwrite"
+        )
+    recorded = manifest["splits"]
     skipped = Path(builder.data_dir) / SKIPPED_REPORT
     skipped = (
         {Path(f["file"]).name for f in json.loads(skipped.read_text())["files"]}

@@ -281,3 +281,57 @@ def test_split_larger_than_the_write_buffer_builds_without_tensorflow(tmp_path, 
     for i in range(len(ds)):
         np.testing.assert_array_equal(ds[i]["frame"], rgb[i])
         np.testing.assert_array_equal(ds[i]["frame"], ref[i]["frame"])
+
+
+# --- Config names: carla (the default), an experiment's name, a folder's hash name.
+
+
+def test_the_carla_dataset_is_the_default_config(dummy_built, tmp_path):
+    data_dir = Path(dummy_built.data_dir).parents[2]
+    assert dummy_built.builder_config.name == corl2017_tfds.CARLA
+    assert Path(dummy_built.data_dir) == data_dir / "corl2017" / "carla" / str(builder_lib.VERSION)
+    assert len(tfds.data_source("corl2017", data_dir=data_dir, split="train")) == 4
+    # Another copy of the CARLA dataset is refused there, naming both folders.
+    (tmp_path / "copy").symlink_to(DUMMY_DATA.resolve(), target_is_directory=True)
+    other = tmp_path / "other"
+    (other / "SeqTrain").mkdir(parents=True)
+    for f in (DUMMY_DATA / "SeqTrain").iterdir():
+        (other / "SeqTrain" / f.name).write_bytes(f.read_bytes())
+    with pytest.raises(ValueError, match=f"built from {DUMMY_DATA.resolve()}, not {other.resolve()}"):
+        _build(other, data_dir)
+    assert _build(tmp_path / "copy", data_dir).data_dir == dummy_built.data_dir  # same real folder
+    with pytest.raises(ValueError, match="SeqTrain/"):
+        _build(DUMMY_DATA / "SeqTrain", tmp_path / "tfds", name="carla")
+
+
+def test_a_named_config_reads_by_its_name_and_refuses_another_folder(tmp_path):
+    synthetic.write_dataset(tmp_path / "a", num_files=2, frames_per_file=2, seed=0)
+    synthetic.write_dataset(tmp_path / "b", num_files=2, frames_per_file=2, seed=1)
+    built = _build(tmp_path / "a", tmp_path / "tfds", name="sim_town1")
+    want = tmp_path / "tfds" / "corl2017" / "sim_town1" / str(builder_lib.VERSION)
+    assert Path(built.data_dir) == want
+    assert corl2017_tfds.dataset_dir(tmp_path / "a", tmp_path / "tfds", name="sim_town1") == want
+    ds = tfds.data_source("corl2017/sim_town1", data_dir=tmp_path / "tfds", split="train")
+    assert ds[0]["frame"].tobytes() == built.as_data_source("train")[0]["frame"].tobytes()
+    with pytest.raises(ValueError, match=f"built from {tmp_path / 'a'}, not {tmp_path / 'b'}"):
+        _build(tmp_path / "b", tmp_path / "tfds", name="sim_town1")
+    with pytest.raises(ValueError, match="dataset name 'Sim/Town1'"):
+        _build(tmp_path / "b", tmp_path / "tfds", name="Sim/Town1")
+
+
+def test_build_cli_prints_what_reads_the_dataset_back(tmp_path, capsys):
+    from data_pipelines.corl2017 import build
+
+    synthetic.write_dataset(tmp_path / "src", num_files=2, frames_per_file=3)
+    flags = build.flags.FLAGS
+    cases = ((DUMMY_DATA, "", "'corl2017'", 4), (tmp_path / "src", "sim_x", "'corl2017/sim_x'", 3))
+    for manual_dir, name, want, train_examples in cases:
+        flags(["build", f"--manual_dir={manual_dir}", f"--data_dir={tmp_path / 'tfds'}", f"--name={name}"])
+        try:
+            build.main([])
+        finally:
+            flags.unparse_flags()
+        line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("read with: "))
+        snippet = line.removeprefix("read with: ").split(" after ")[0]
+        assert snippet.startswith(f"tfds.data_source({want},")
+        assert len(eval(snippet, {"tfds": tfds})) == train_examples

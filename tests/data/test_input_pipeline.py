@@ -224,3 +224,12 @@ def test_process_shards_together_make_the_global_batches(source):
         for p in parts
     ]
     assert len(val[0]) == len(val[1]) == 4 and not set(val[0]) & set(val[1])
+
+
+def test_dataset_name_names_each_folders_dataset(source):
+    src, data_dir = source
+    assert input_pipeline.dataset_names("", 2) == ["", ""]
+    assert input_pipeline.dataset_names("sim_town1", 2) == ["sim_town1", "sim_town1_1"]
+    ds = input_pipeline.create_datasets(_config(src, data_dir, dataset_name="pipeline_test"))
+    assert (Path(data_dir) / "corl2017" / "pipeline_test").is_dir()
+    assert next(ds.train)["frames"].shape == (8, 88, 200, 3)
