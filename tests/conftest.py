@@ -2,12 +2,9 @@
 
 import pytest
 
-from jaxdrive import runtime
-
-runtime.configure_cpu()  # the XLA flags `make train` uses, before JAX starts
-
-from experiments import smoke  # noqa: E402
-from jaxdrive.data import synthetic  # noqa: E402
+# Importing jaxdrive sets the XLA flags `make train` uses, before JAX starts (jaxdrive.runtime).
+from experiments import smoke
+from jaxdrive.data import synthetic
 
 
 @pytest.fixture

@@ -13,9 +13,7 @@ import numpy as np
 
 
 def main(out_dir, data_dir, steps, batch):
-    from jaxdrive import parallel, runtime
-
-    runtime.configure_cpu()
+    from jaxdrive import parallel
 
     parallel.initialize_distributed()
     from experiments import smoke
