@@ -20,7 +20,7 @@ from absl import logging
 from tqdm import tqdm
 
 from jaxdrive import checkpoint as ckpt
-from jaxdrive import dagger, data_sources, input_pipeline, losses, models, parallel
+from jaxdrive import config_checks, dagger, data_sources, input_pipeline, losses, models, parallel
 from jaxdrive.evaluation import offline
 from jaxdrive.metrics_writer import MetricsWriter
 from jaxdrive.models import driving_model
@@ -67,6 +67,7 @@ def train_and_evaluate(config, workdir):
     workdir/checkpoints, metrics to workdir/metrics.jsonl, TensorBoard events
     to workdir/tensorboard and DAgger rounds' files to workdir/dagger.
     """
+    config_checks.check_config(config)  # a bad value fails now, not after the data is built
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     mesh = parallel.data_mesh()

@@ -93,3 +93,18 @@ def test_the_projects_error_classes_are_jaxdrive_errors_and_keep_their_base():
         (corl2017_dataset_builder.BadFilesError, ValueError),
     ]:
         assert issubclass(cls, errors.JaxdriveError) and issubclass(cls, base), cls
+
+
+@pytest.mark.parametrize(
+    "flag, start",
+    [
+        ("--config.model.variant=bogus", "error: config.model.variant='bogus': expected one of"),
+        ("--config.data.sim.town=town9", "error: config.data.sim.town: unknown town 'town9'"),
+    ],
+)
+def test_a_bad_config_value_fails_before_any_data_is_made(tmp_path, flag, start):
+    workdir = tmp_path / "run"
+    smoke_sim = ("--config=experiments/smoke.py", "--config.data.source=sim")
+    rc, stderr = _run("jaxdrive.main", *smoke_sim, flag, f"--workdir={workdir}")
+    assert rc == 1 and len(stderr) == 1 and stderr[0].startswith(start), (rc, stderr)
+    assert not workdir.exists()  # nothing collected, built or written
