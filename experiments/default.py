@@ -1,16 +1,15 @@
-"""The `make train` default: the paper's model at the paper's resolution, sized for a 2-core CPU.
+"""The `make train` default: the paper's model, sized to drive after 45 minutes on a 2-core CPU.
 
-What changes from `paper`, and why: the data are collected by the simulator's
-expert (town1, the four training weathers, CIL noise injection; 60 episodes x
-2 files x 200 frames = 24,000 frames, about a minute), and training stops
-after 500 steps of batch 64 (32,000 images, 1.3 epochs) so that collection,
-dataset build and training finish in under 45 minutes on this machine (about
-25 minutes idle). Batches are shuffled plainly, as the paper: balancing them
-by command (`data.balance_commands`) was tried at 400 steps and made the
-follow-lane head, which must also take the towns' bends, worse (One turn
-route completion 19% against 32% unbalanced at 300 steps). Adam 1e-4, batch
-64, 264 x 600 input and the 48-box grid are the paper's.
-`EXPERIMENT=paper` runs the full schedule (20 epochs) for users with a GPU.
+Deviations from `paper`, each a named field:
+  model.image_hw = (88, 200)   the stored frame, no 3x upsampling (the same layers
+                               and 48 boxes, scaled to the image): ~8x cheaper steps
+  data.source = 'sim'          the simulator's expert in town1, training weathers,
+  data.sim.routes              random walks plus one short episode per junction
+                               turn and corner in each weather ('random+coverage')
+  lr_schedule                  warm-up then cosine decay, peak learning_rate
+  num_train_steps              the budget, in steps of batch 64
+  dagger.rounds                DAgger rounds on the coverage routes after training
+Adam, batch 64, the box grid, the heads and the loss are the paper's.
 """
 
 from experiments import paper
@@ -18,12 +17,25 @@ from experiments import paper
 
 def get_config(arg=None):
     config = paper.get_config(arg)
+    config.model.image_hw = (88, 200)
     config.data.source = "sim"
     config.data.corl2017_dir = "data/sim_town1"
+    config.data.dataset_name = "sim_town1"
     config.data.sim.episodes = 60
-    config.num_train_steps = 500
+    config.data.sim.routes = "random+coverage"
+    config.data.sim.batch_episodes = 16
+    config.learning_rate = 3e-4
+    config.lr_schedule = "warmup_cosine"
+    config.warmup_steps = 100
+    config.final_lr_fraction = 0.05
+    config.num_train_steps = 1500
+    config.dagger.rounds = 2
+    config.dagger.routes = "coverage"
+    config.dagger.episodes_per_round = 64
+    config.dagger.frames_per_episode = 200
+    config.dagger.steps_per_round = 400
     config.log_every_steps = 10
-    config.eval_every_steps = 100
-    config.checkpoint_every_steps = 50
-    config.eval_batches = 5
+    config.eval_every_steps = 250
+    config.checkpoint_every_steps = 250
+    config.eval_batches = 10
     return config

@@ -159,7 +159,8 @@ class Hooks:
         self.window, self.window_start = [], time.perf_counter()
 
     def save(self, step, state, datasets):
-        ckpt.save(self.mngr, step, state, self.config, datasets.train.get_state())
+        if self.mngr.latest_step() != step:  # a step is saved once (a round may start on a save)
+            ckpt.save(self.mngr, step, state, self.config, datasets.train.get_state())
 
     def finite(self, step, state, datasets, batch, metrics):
         """False (the batch is skipped) or a NonFiniteError for a NaN/Inf loss; True otherwise."""
