@@ -291,21 +291,9 @@ def traffic_gaps(state):
     return traffic.gaps(look, agents, active, ppose[:, :2], sc.pedestrian_active)
 
 
-def step(state, steer, target_speed=dynamics.CRUISE_SPEED):
-    """Advances the episode by 0.1 s with the car's steering `steer` in [-1, 1].
-
-    target_speed (m/s): what the speed controller holds (10 km/h unless the
-    driver, e.g. the expert, asks to slow down or stop). Once the episode is
-    done (goal reached or timed out) the state no longer changes.
-    """
+def _traffic_step(state):
+    """(vehicle_s, vehicle_speed, pedestrian_s) of the other road users after one step."""
     sc = state.scenario
-    world = _world()
-    steer = jnp.clip(jnp.asarray(steer, jnp.float32), -1.0, 1.0)
-    throttle, brake = dynamics.speed_control(state.speed, target_speed)
-    position, heading, speed, accel = dynamics.bicycle_step(
-        state.position, state.heading, state.speed, steer, throttle, brake
-    )
-
     vehicle_gap, pedestrian_gap = traffic_gaps(state)
     vehicle_s, vehicle_speed = traffic.vehicles_step(
         sc.vehicle_path,
@@ -328,15 +316,76 @@ def step(state, steer, target_speed=dynamics.CRUISE_SPEED):
         movers_speed,
         movers_active,
     )
+    return vehicle_s, vehicle_speed, pedestrian_s
 
-    # Progress: the nearest waypoint in a window around the last one (routes never
-    # come back this close to themselves).
+
+def _progress(state, position, heading):
+    """(route_lane, route_index) after the car moved to (position, heading), replanning if it left."""
+    # The nearest waypoint in a window around the last one (routes never come
+    # back this close to themselves).
     route_xy, _, num_waypoints, _ = current_route(state)
     window = jnp.arange(_TRACK_BACK + _TRACK_AHEAD) + state.route_index - _TRACK_BACK
     window = jnp.clip(window, 0, num_waypoints - 1)
     d = jnp.linalg.norm(route_xy[window] - position, axis=-1)
-    route_lane, route_index = _replan(state, position, heading, window[jnp.argmin(d)], d.min())
+    return _replan(state, position, heading, window[jnp.argmin(d)], d.min())
 
+
+def _infractions(state, new):
+    """`new` with the collisions, lane shares, goal and timeout of its pose counted."""
+    sc, world = state.scenario, _world()
+    vpose, ppose = traffic_poses(new)
+    touching = jnp.stack(
+        infractions.collisions(
+            new.position,
+            new.heading,
+            vpose[:, :2],
+            vpose[:, 2],
+            sc.vehicle_active,
+            ppose[:, :2],
+            sc.pedestrian_active,
+            world.boxes[sc.town],
+        )
+    )
+    started = (touching & ~state.touching).astype(jnp.int32)
+    offroad, opposite = infractions.lane_shares(world, sc.town, new.position, new.heading)
+    off_now, opp_now = (
+        offroad > infractions.INFRACTION_SHARE,
+        opposite > infractions.INFRACTION_SHARE,
+    )
+    off_before = state.offroad_share > infractions.INFRACTION_SHARE
+    opp_before = state.opposite_share > infractions.INFRACTION_SHARE
+    reached = state.reached_goal | (jnp.linalg.norm(new.position - sc.goal) < GOAL_RADIUS)
+    return new.replace(
+        collisions_vehicle=state.collisions_vehicle + started[0],
+        collisions_pedestrian=state.collisions_pedestrian + started[1],
+        collisions_other=state.collisions_other + started[2],
+        touching=touching,
+        offroad_share=offroad,
+        opposite_share=opposite,
+        offroad_steps=state.offroad_steps + off_now,
+        opposite_steps=state.opposite_steps + opp_now,
+        offroad_events=state.offroad_events + (off_now & ~off_before),
+        opposite_events=state.opposite_events + (opp_now & ~opp_before),
+        reached_goal=reached,
+        done=reached | (state.step + 1 >= sc.timeout_steps),
+    )
+
+
+def step(state, steer, target_speed=dynamics.CRUISE_SPEED):
+    """Advances the episode by 0.1 s with the car's steering `steer` in [-1, 1].
+
+    target_speed (m/s): what the speed controller holds (10 km/h unless the
+    driver, e.g. the expert, asks to slow down or stop). Once the episode is
+    done (goal reached or timed out) the state no longer changes.
+    """
+    sc = state.scenario
+    steer = jnp.clip(jnp.asarray(steer, jnp.float32), -1.0, 1.0)
+    throttle, brake = dynamics.speed_control(state.speed, target_speed)
+    position, heading, speed, accel = dynamics.bicycle_step(
+        state.position, state.heading, state.speed, steer, throttle, brake
+    )
+    vehicle_s, vehicle_speed, pedestrian_s = _traffic_step(state)
+    route_lane, route_index = _progress(state, position, heading)
     new = state.replace(
         step=state.step + 1,
         position=position,
@@ -353,43 +402,7 @@ def step(state, steer, target_speed=dynamics.CRUISE_SPEED):
         pedestrian_s=pedestrian_s,
         distance=state.distance + jnp.linalg.norm(position - state.position),
     )
-
-    vpose, ppose = traffic_poses(new)
-    touching = jnp.stack(
-        infractions.collisions(
-            position,
-            heading,
-            vpose[:, :2],
-            vpose[:, 2],
-            sc.vehicle_active,
-            ppose[:, :2],
-            sc.pedestrian_active,
-            world.boxes[sc.town],
-        )
-    )
-    started = (touching & ~state.touching).astype(jnp.int32)
-    offroad, opposite = infractions.lane_shares(world, sc.town, position, heading)
-    off_now, opp_now = (
-        offroad > infractions.INFRACTION_SHARE,
-        opposite > infractions.INFRACTION_SHARE,
-    )
-    off_before = state.offroad_share > infractions.INFRACTION_SHARE
-    opp_before = state.opposite_share > infractions.INFRACTION_SHARE
-    reached = state.reached_goal | (jnp.linalg.norm(position - sc.goal) < GOAL_RADIUS)
-    new = new.replace(
-        collisions_vehicle=state.collisions_vehicle + started[0],
-        collisions_pedestrian=state.collisions_pedestrian + started[1],
-        collisions_other=state.collisions_other + started[2],
-        touching=touching,
-        offroad_share=offroad,
-        opposite_share=opposite,
-        offroad_steps=state.offroad_steps + off_now,
-        opposite_steps=state.opposite_steps + opp_now,
-        offroad_events=state.offroad_events + (off_now & ~off_before),
-        opposite_events=state.opposite_events + (opp_now & ~opp_before),
-        reached_goal=reached,
-        done=reached | (state.step + 1 >= sc.timeout_steps),
-    )
+    new = _infractions(state, new)
     # Freeze finished episodes; the scenario stays out of the select (it never
     # changes, and copying its traffic paths every step would dominate the cost).
     frozen = jax.tree.map(
