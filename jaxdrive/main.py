@@ -24,7 +24,7 @@ flags.DEFINE_list("weathers", [], "Eval: only these CARLA weather numbers (1, 3,
 flags.DEFINE_integer("episodes", None, "Eval: at most this many start/goal pairs per task, town and weather.")
 flags.DEFINE_integer("batch_episodes", 64, "Eval: episodes driven together in one batch.")
 flags.DEFINE_integer("seed", 0, "Eval: draws the routes of --suite=random (other suites are fixed).")
-flags.DEFINE_integer("gifs", 1, "Eval: episodes to record as GIFs with the attention overlay.")
+flags.DEFINE_integer("gifs", 1, "Eval: GIFs (with attention) of this many successes and failures per task.")
 flags.DEFINE_bool(
     "fallback", False, "Eval: use the newest checkpoint that restores if the latest is damaged."
 )

@@ -188,3 +188,21 @@ def test_make_eval_on_the_smoke_checkpoint_writes_all_results(tmp_path):
     assert len(results["episodes"]) == 4 and results["step"] == 12
     assert "Training conditions" in (out / "results.md").read_text()
     assert list(out.glob("explanations/*.gif"))
+
+
+def test_example_episodes_are_a_success_and_a_failure_per_task_shortest_first():
+    from jaxdrive.evaluation import evaluate
+
+    def e(task, index, success, steps):
+        return {"task": task, "town": "town1", "weather": 1, "index": index, "success": success,
+                "steps": steps}  # fmt: skip
+
+    results = [e("one_turn", 0, True, 300), e("one_turn", 1, True, 200), e("one_turn", 2, False, 900),
+               e("straight", 3, True, 100), e("straight", 4, True, 50)]  # fmt: skip
+    picked = evaluate.example_episodes(results)
+    assert picked == [
+        ("failure", ("one_turn", "town1", 1, 2)),
+        ("success", ("one_turn", "town1", 1, 1)),
+        ("success", ("straight", "town1", 1, 4)),
+    ]
+    assert len(evaluate.example_episodes(results, per_outcome=2)) == 5

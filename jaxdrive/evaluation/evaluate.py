@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import commands as commands_lib
-from jaxdrive import data_sources, input_pipeline
+from jaxdrive import data_sources, input_pipeline, models
 from jaxdrive.evaluation import closed_loop, explain, metrics, restore, suites
 from jaxdrive.evaluation import offline as offline_lib
 from jaxdrive.models import preprocess
@@ -91,7 +91,9 @@ def evaluate(
     )
 
     if spec.variant != "no_attention":
-        write_explanation_pictures(policy, params, spec, groups, out_dir / "explanations", gifs, seed)
+        write_explanation_pictures(
+            policy, params, spec, groups, out_dir / "explanations", gifs, seed, episodes_all
+        )
     return summary
 
 
@@ -169,38 +171,61 @@ def offline_metrics(config, apply_fn, params, out_dir, workdir):
     return result
 
 
-def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, seed=0):
-    """Figure-5 grid of frames from the suite's episodes; GIF + attention NPZ for `gifs` episodes."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    picked = _groups_of(suites.episode_ids(groups)[: max(gifs, 1)])
-    scenarios, ids = closed_loop.build_scenarios(picked, seed)
+def example_episodes(episodes, per_outcome=1):
+    """Per task, up to `per_outcome` successes and failures of the results, shortest first.
+
+    Returns [(outcome, (task, town, weather, index))] with outcome 'success' or 'failure'.
+    """
+    picked, count = [], {}
+    for e in sorted(episodes, key=lambda e: (e["steps"], e["task"], e["town"], e["weather"], e["index"])):
+        outcome = "success" if e["success"] else "failure"
+        key = (e["task"], outcome)
+        if count.get(key, 0) < per_outcome:
+            count[key] = count.get(key, 0) + 1
+            picked.append((outcome, (e["task"], e["town"], e["weather"], e["index"])))
+    return sorted(picked, key=lambda p: (p[1][0], p[0]))
+
+
+def _record(policy, params, ids, seed):
+    scenarios, ids = closed_loop.build_scenarios(_groups_of(ids), seed)
     keys = closed_loop.episode_keys(ids, seed)
     _, records, _ = closed_loop.drive(policy, params, scenarios, keys, record=True)
-    # Figure 5: four moments of the first episode, each under all four commands.
-    t_idx = np.linspace(0, len(records["frame"]) - 1, 4).astype(int)
-    frames = records["frame"][t_idx, 0]
-    from jaxdrive import models
+    return ids, records
 
-    apply_fn = models.make_apply_fn(spec)
-    explain.write_explanations(apply_fn, params, frames, out_dir, name="figure5")
-    for b, (task, town, weather, index) in enumerate(ids[:gifs]):
-        steps = int((~records["done"][:, b]).sum())
-        name = f"{task}_{town}_w{weather}_{index}"
+
+def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, seed=0, episodes=()):
+    """Figure-5 grid of frames of the suite's first episode; per task, GIF + attention NPZ of
+    `gifs` successes and `gifs` failures among the `episodes` results (the suite's first episode
+    when there are none)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    examples = example_episodes(episodes, gifs) if gifs else []
+    first = examples[0][1] if examples else suites.episode_ids(groups)[0]
+    _, records = _record(policy, params, [first], seed)
+    # Figure 5: four moments of the episode, each under all four commands.
+    t_idx = np.linspace(0, len(records["frame"]) - 1, 4).astype(int)
+    explain.write_explanations(
+        models.make_apply_fn(spec), params, records["frame"][t_idx, 0], out_dir, "figure5"
+    )
+    for outcome, episode in examples:
+        ids, records = _record(policy, params, [episode], seed)
+        task, town, weather, index = ids[0]
+        steps = int((~records["done"][:, 0]).sum())
+        name = f"{task}_{outcome}_{town}_w{weather}_{index}"
         explain.episode_gif(
             out_dir / f"{name}.gif",
-            records["frame"][:steps:2, b],
-            records["attention"][:steps:2, b],
-            records["command"][:steps:2, b],
-            records["steer"][:steps:2, b],
+            records["frame"][:steps:2, 0],
+            records["attention"][:steps:2, 0],
+            records["command"][:steps:2, 0],
+            records["steer"][:steps:2, 0],
             spec.boxes_image,
             spec.image_hw,
         )
         np.savez_compressed(
             out_dir / f"{name}_attention.npz",
-            attention=records["attention"][:, b],
-            command=records["command"][:, b],
-            steer=records["steer"][:, b],
+            attention=records["attention"][:steps, 0],
+            command=records["command"][:steps, 0],
+            steer=records["steer"][:steps, 0],
             head_names=np.asarray(commands_lib.HEAD_NAMES),
         )
     print(f"Explanations in {out_dir}")
