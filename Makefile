@@ -20,7 +20,7 @@ MANUAL_DIR ?=
 DATA_DIR   ?= data/tfds
 PYTEST_ARGS ?=
 
-.PHONY: install train eval test test-fast lint bench data collect sim-pictures explain sweep report clean
+.PHONY: install install-carla train eval test test-fast lint bench data collect sim-pictures explain sweep report clean
 
 install: $(STAMP)
 
@@ -29,6 +29,10 @@ $(STAMP): pyproject.toml requirements.lock
 	$(PY) -m pip install --quiet --upgrade pip==26.1
 	$(PY) -m pip install --quiet -c requirements.lock -e '.[dev]'
 	touch $(STAMP)
+
+# The CARLA 0.9.x client for the Leaderboard agent (docs/carla.md).
+install-carla: $(STAMP)
+	$(PY) -m pip install --quiet -c requirements.lock -e '.[dev,carla]'
 
 train: $(STAMP)
 	$(PY) -m jaxdrive.main --mode=train --config=experiments/$(EXPERIMENT).py --workdir=$(WORKDIR) $(ARGS)

@@ -59,6 +59,11 @@ def camera_rays(supersample=1):
     rows = (np.arange(OUT_H * s) + 0.5) / s - 0.5
     cols = (np.arange(OUT_W * s) + 0.5) / s - 0.5
     u, v = pixel_to_image(rows[:, None], cols[None, :])
+    return image_rays(u, v)
+
+
+def image_rays(u, v):
+    """Unit rays float32 [..., 3] in the car frame through points (u, v) [...] of the 800 x 600 image (px)."""
     xc = (u - IMAGE_W / 2) / FOCAL  # right
     yc = (v - IMAGE_H / 2) / FOCAL  # down
     c, sn = np.cos(PITCH), np.sin(PITCH)
@@ -320,9 +325,46 @@ def render(world, town, weather_row, cam_xy, cam_yaw, boxes, step, supersample=1
     step: int32 [] (animates the rain).
     """
     dx, dy, dz = _world_rays(cam_yaw, supersample)
+    t_ground = jnp.asarray(_ground_distance(supersample))
+    colour = _shade(world, town, weather_row, cam_xy, (dx, dy, dz), t_ground, boxes, num_static)
+    h, wd = OUT_H * supersample, OUT_W * supersample
+    colour = colour.reshape(3, h, wd)
+    if supersample > 1:
+        colour = colour.reshape(3, OUT_H, supersample, OUT_W, supersample).mean((2, 4))
+    colour = _rain(colour, weather_lib.param(weather_row, "rain"), step)
+    return jnp.transpose((jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8), (1, 2, 0))
+
+
+def render_camera(world, town, weather_row, cam_xy, cam_yaw, boxes, rows, cols, num_static=K_STATIC):
+    """Pixels of the full 800 x 600 camera: uint8 [len(rows), len(cols), 3].
+
+    rows, cols: NumPy integer pixel indices of the 800 x 600 image (static
+    under jit; close over them), each pixel's ray through its centre. The same
+    scene and shading as `render`, one ray per pixel, without the rain streaks
+    and sensor noise, which `render` draws on the 88 x 200 grid. Arguments as
+    for `render`.
+    """
+    v, u = np.meshgrid(np.asarray(rows, np.float64) + 0.5, np.asarray(cols, np.float64) + 0.5, indexing="ij")
+    rays_car = image_rays(u, v).reshape(-1, 3)
+    c, s = jnp.cos(cam_yaw), jnp.sin(cam_yaw)
+    dx = rays_car[:, 0] * c - rays_car[:, 1] * s
+    dy = rays_car[:, 0] * s + rays_car[:, 1] * c
+    up = rays_car[:, 2]
+    t_ground = np.where(up < -1e-6, CAMERA_UP / -np.minimum(up, -1e-6), _FAR).astype(np.float32)
+    colour = _shade(world, town, weather_row, cam_xy, (dx, dy, jnp.asarray(up)), t_ground, boxes, num_static)
+    colour = colour.reshape(3, len(rows), len(cols))
+    return jnp.transpose((jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8), (1, 2, 0))
+
+
+def _shade(world, town, weather_row, cam_xy, rays, t_ground, boxes, num_static):
+    """Colour float [3, P] of world rays (dx, dy, dz) [P] from the camera at cam_xy, before rain.
+
+    t_ground [P]: each ray's distance to the ground plane (_FAR above it).
+    """
+    dx, dy, dz = rays
     origin = (cam_xy[0], cam_xy[1], jnp.float32(CAMERA_UP))
     t_box, idx, axis = _trace((dx, dy, dz), origin, boxes, min(num_static, boxes.count))
-    t_ground = jnp.asarray(_ground_distance(supersample))
+    t_ground = jnp.asarray(t_ground)
     w = weather_row
     light, ambient = _col(weather_lib.param(w, "light")), weather_lib.param(w, "ambient")
     sun = weather_lib.param(w, "sun_dir")
@@ -366,14 +408,7 @@ def render(world, town, weather_row, cam_xy, cam_yaw, boxes, step, supersample=1
     colour = colour * (1 - haze) + _col(weather_lib.param(w, "haze")) * haze
     colour = jnp.where(t >= _FAR, sky_d, colour)
     grey = colour.mean(0)
-    colour = colour + 0.3 * weather_lib.param(w, "clouds") * (grey - colour)
-
-    h, wd = OUT_H * supersample, OUT_W * supersample
-    colour = colour.reshape(3, h, wd)
-    if supersample > 1:
-        colour = colour.reshape(3, OUT_H, supersample, OUT_W, supersample).mean((2, 4))
-    colour = _rain(colour, weather_lib.param(w, "rain"), step)
-    return jnp.transpose((jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8), (1, 2, 0))
+    return colour + 0.3 * weather_lib.param(w, "clouds") * (grey - colour)
 
 
 def _per_pixel(boxes, idx):
