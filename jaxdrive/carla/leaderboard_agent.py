@@ -33,10 +33,11 @@ class JaxdriveAgent(AutonomousAgent):
     """The Leaderboard's AutonomousAgent with a jaxdrive policy: setup, sensors, run_step, destroy."""
 
     def __init__(self, *args, **kwargs):
-        if AutonomousAgent is not object:
-            super().__init__(*args, **kwargs)
+        # Set first: Leaderboard 1.x's base __init__ calls setup itself.
         self._route = None
         self._plan_gps = None
+        if AutonomousAgent is not object:
+            super().__init__(*args, **kwargs)
 
     def setup(self, path_to_conf_file):
         """Reads the conf (policy.read_conf), restores the checkpoint and compiles the policy."""
