@@ -20,7 +20,7 @@ MANUAL_DIR ?=
 DATA_DIR   ?= data/tfds
 PYTEST_ARGS ?=
 
-.PHONY: install install-carla train eval test test-fast lint bench data collect sim-pictures explain sweep report clean
+.PHONY: install install-carla train eval test test-fast lint bench data collect sim-pictures explain explain-eval sweep report clean
 
 install: $(STAMP)
 
@@ -78,6 +78,10 @@ report: $(STAMP)
 # Attention explanation of an image file or of frames of a CoRL2017 file.
 explain: $(STAMP)
 	$(PY) -m jaxdrive.evaluation.explain --workdir=$(WORKDIR) $(if $(IMAGE),--image=$(IMAGE)) $(if $(H5),--h5=$(H5)) $(ARGS)
+
+# Faithfulness of the attention against causal effects and saliency baselines (WORKDIR/eval/explanations/).
+explain-eval: $(STAMP)
+	$(PY) -m jaxdrive.evaluation.faithfulness --workdir=$(WORKDIR) $(if $(CHECKPOINT),--checkpoint=$(CHECKPOINT)) $(ARGS)
 
 # Training runs and fresh benchmark output; the kept records (benchmarks/records/) stay.
 clean:

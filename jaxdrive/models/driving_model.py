@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import commands as commands_lib
-from jaxdrive.models import attention, backbone, heads, roi
+from jaxdrive.models import attention, backbone, heads, layers, roi
 
 VARIANTS = ("attention", "no_attention", "independent_rois")
 
@@ -77,9 +77,7 @@ def init(spec, key):
     else:
         head_in = spec.region_features
         if spec.variant == "attention":
-            params["attention"] = attention.init_joint(
-                k_attention, n, spec.num_regions, spec.region_features
-            )
+            params["attention"] = attention.init_joint(k_attention, n, spec.num_regions, spec.region_features)
         else:
             params["attention"] = attention.init_independent(k_attention, n, spec.region_features)
     params["heads"] = heads.init(k_heads, n, head_in, spec.head_sizes)
@@ -97,22 +95,49 @@ def apply(spec, params, images, commands):
       attention [B, R] (the command's alpha) and attention_all [B, heads, R],
       both None for 'no_attention'.
     """
-    dtype = jnp.dtype(spec.compute_dtype)
-    features = backbone.apply(params["backbone"], images.astype(dtype))
+    return apply_from_features(spec, params, backbone_features(spec, params, images), commands)
+
+
+def backbone_features(spec, params, images):
+    """images [B, H, W, 3] in [0, 1] -> the last conv layer's maps [B, H', W', 64]."""
+    return backbone.apply(params["backbone"], images.astype(jnp.dtype(spec.compute_dtype)))
+
+
+def apply_with(spec, params, images, commands, attention_override=None, region_mask=None):
+    """`apply` with the attention or the pooled regions changed, for explanations.
+
+    region_mask [B, R] scales each pooled region r_i before the attention reads
+    it (0 removes box i from the logits and from the weighted sum);
+    attention_override [B, heads, R] replaces every head's alpha. Either needs
+    an attention variant. Same outputs as `apply`.
+    """
+    features = backbone_features(spec, params, images)
+    return apply_from_features(spec, params, features, commands, attention_override, region_mask)
+
+
+def apply_from_features(spec, params, features, commands, attention_override=None, region_mask=None):
+    """`apply_with` from the last conv layer's maps [B, H', W', 64] (Grad-CAM's input)."""
     batch = features.shape[0]
     n = commands_lib.NUM_HEADS
     if spec.variant == "no_attention":
+        if attention_override is not None or region_mask is not None:
+            raise ValueError("the 'no_attention' variant has no attention or regions to change")
         flat = features.reshape(batch, 1, -1)
         head_in = jnp.broadcast_to(flat, (batch, n, flat.shape[-1]))
         alpha = None
     else:
         pooled = roi.roi_max_pool(features, spec.boxes_feature, spec.pool_size)
         regions = pooled.reshape(batch, spec.num_regions, -1)  # r_i: (bin_h, bin_w, C) flattened
+        if region_mask is not None:
+            regions = regions * region_mask.astype(regions.dtype)[..., None]
         if spec.variant == "attention":
             logits = attention.joint_logits(params["attention"], regions)
         else:
             logits = attention.independent_logits(params["attention"], regions)
         alpha, head_in = attention.attend(logits, regions)
+        if attention_override is not None:
+            alpha = attention_override.astype(jnp.float32)
+            head_in = jnp.einsum("bhr,brf->bhf", alpha.astype(regions.dtype), regions)
     steer_all = heads.apply(params["heads"], head_in).astype(jnp.float32)  # [B, heads]
 
     mask = commands_lib.command_one_hot(commands)  # [B, heads]
@@ -123,3 +148,55 @@ def apply(spec, params, images, commands):
         out["attention"] = jnp.sum(alpha * mask[..., None], axis=1)
         out["attention_all"] = alpha
     return out
+
+
+def region_terms(spec, params, images):
+    """Each region's additive share of the attention logits and of the heads' first layer.
+
+    Both are linear in the regions: logit_j = sum_i r_i W_a[i, j] + b_a[j] and
+    the first layer reads sum_i alpha_i r_i W_1. Computed once per frame, they
+    let `steer_from_region_terms` run thousands of masked variants of the
+    frame without the backbone or the 48 x 1024 x 48 logit product.
+    Returns a dict: regions [B, R, F]; logit_terms [B, heads, R, R] (region i's
+    term in logit j); hidden_terms [B, heads, R, N1] (r_i W_1 per head).
+    """
+    if spec.variant == "no_attention":
+        raise ValueError("the 'no_attention' variant has no regions")
+    features = backbone_features(spec, params, images).astype(jnp.float32)
+    pooled = roi.roi_max_pool(features, spec.boxes_feature, spec.pool_size)
+    regions = pooled.reshape(features.shape[0], spec.num_regions, -1)
+    r = spec.num_regions
+    w = params["attention"]["w"]
+    if spec.variant == "attention":
+        logit_terms = jnp.einsum("brf,hrfs->bhrs", regions, w.reshape(w.shape[0], r, -1, r))
+    else:
+        scores = jnp.einsum("brf,hf->bhr", regions, w[..., 0])
+        logit_terms = scores[..., None] * jnp.eye(r, dtype=scores.dtype)
+    hidden_terms = jnp.einsum("brf,hfn->bhrn", regions, params["heads"][0]["w"])
+    return {"regions": regions, "logit_terms": logit_terms, "hidden_terms": hidden_terms}
+
+
+def steer_from_region_terms(spec, params, terms, region_mask=None, attention_override=None):
+    """Every head's steer for K variants of each frame, from `region_terms`.
+
+    region_mask [B, K, heads, R]: head h reads region i scaled by
+    mask[b, k, h, i] (as `apply_with`'s region_mask, one per head);
+    attention_override [B, K, heads, R] replaces alpha. Float32.
+    Returns (steer_all [B, K, heads], alpha [B, K, heads, R]).
+    """
+    logit_terms, hidden_terms = terms["logit_terms"], terms["hidden_terms"]
+    batch, n, r = logit_terms.shape[:3]
+    shape = region_mask.shape if region_mask is not None else attention_override.shape
+    mask = jnp.ones(shape, jnp.float32) if region_mask is None else region_mask.astype(jnp.float32)
+    b_a = params["attention"]["b"].astype(jnp.float32)  # [heads, R]
+    logits = jnp.einsum("bkhr,bhrs->bkhs", mask, logit_terms) + b_a
+    alpha = jax.nn.softmax(logits, axis=-1)
+    if attention_override is not None:
+        alpha = attention_override.astype(jnp.float32)
+    first = params["heads"][0]["b"].astype(jnp.float32)
+    x = jax.nn.relu(jnp.einsum("bkhr,bhrn->bkhn", alpha * mask, hidden_terms) + first)
+    x = x.reshape(batch * shape[1], n, -1)
+    for p in params["heads"][1:-1]:
+        x = jax.nn.relu(layers.stacked_dense(p, x))
+    steer_all = layers.stacked_dense(params["heads"][-1], x)[..., 0]
+    return steer_all.reshape(batch, shape[1], n), alpha
