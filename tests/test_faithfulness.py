@@ -125,6 +125,7 @@ def test_planted_box_is_found(smoke_config, tmp_path):
     for group in faithfulness.GROUPS:
         g = summary[group]
         assert g["causal"]["feature"]["top_attended_is_most_causal"] == 1.0
+        assert g["most_attended_box"] == {"box": PLANTED_BOX, "share_of_frames": 1.0}
         att, rand = g["orders"]["attention"], g["orders"]["random"]
         assert att["deletion_auc_delta"]["mean"] > 1.5 * rand["deletion_auc_delta"]["mean"]
         assert att["insertion_auc_delta"]["mean"] < 0.5 * rand["insertion_auc_delta"]["mean"]

@@ -216,8 +216,11 @@ def summarise(results, expert_steer, commands, seed=0):
     summary, mean_curves = {}, {}
     for group in GROUPS:
         alpha = _select(results["attention"], group, own)
+        top = np.bincount(alpha.argmax(-1), minlength=alpha.shape[-1])
         g = {
             "frames": int(len(alpha)),
+            # A head that attends the same box in every frame explains nothing about the scene.
+            "most_attended_box": {"box": int(top.argmax()), "share_of_frames": float(top.max() / len(alpha))},
             "entropy_nats": _mean_ci(-(alpha * np.log(np.maximum(alpha, 1e-30))).sum(-1)),
             "causal": {
                 v: causal_summary(alpha, _select(results[f"effect_{v}"], group, own), rng)
@@ -280,6 +283,14 @@ def validation_frames(config, workdir, count):
     return np.concatenate(frames), np.concatenate(steer), np.concatenate(commands)
 
 
+def evaluate_workdir(config, apply_fn, params, workdir, frames=512, out_dir=None, seed=0):
+    """The report on `frames` validation frames, written to out_dir (default WORKDIR/eval/explanations)."""
+    frames, steer, commands = validation_frames(config, workdir, frames)
+    out_dir = Path(out_dir or Path(workdir) / "eval" / "explanations")
+    report = evaluate_faithfulness(apply_fn, params, frames, steer, commands, out_dir, seed=seed)
+    return {**report, "out_dir": str(out_dir)}
+
+
 def main(argv):
     from absl import flags
 
@@ -290,10 +301,8 @@ def main(argv):
     if f.frames < 1:
         raise ValueError(f"--frames={f.frames}: expected at least 1")
     config, apply_fn, params, step = restore.load_model(f.workdir, f.checkpoint)
-    frames, steer, commands = validation_frames(config, f.workdir, f.frames)
-    out_dir = Path(f.out or Path(f.workdir) / "eval" / "explanations")
-    summary = evaluate_faithfulness(apply_fn, params, frames, steer, commands, out_dir, seed=f.seed)
-    print(f"step {step}: {len(frames)} frames in {summary['seconds']:.0f} s; wrote {out_dir}/faithfulness.md")
+    report = evaluate_workdir(config, apply_fn, params, f.workdir, f.frames, f.out, f.seed)
+    print(f"step {step}: {report['frames']} frames in {report['seconds']:.0f} s; wrote {report['out_dir']}")
 
 
 if __name__ == "__main__":

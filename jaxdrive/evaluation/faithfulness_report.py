@@ -99,10 +99,14 @@ def markdown(report):
         "",
         "## Attention entropy per command (nats; uniform over 48 boxes is 3.871)",
         "",
-        "| group | entropy |",
-        "| --- | --- |",
+        "| group | entropy | most often top-attended box | share of frames |",
+        "| --- | --- | --- | --- |",
     ]
-    lines += [f"| {grp} | {_fmt(g['entropy_nats'])} |" for grp, g in groups.items()]
+    lines += [
+        f"| {grp} | {_fmt(g['entropy_nats'])} | {g['most_attended_box']['box']} "
+        f"| {g['most_attended_box']['share_of_frames']:.3f} |"
+        for grp, g in groups.items()
+    ]
     lines += ["", "Plots: deletion_insertion.png, attention_heatmaps.png, causal_vs_attended.png.", ""]
     return "\n".join(lines)
 
@@ -150,12 +154,14 @@ def heatmaps(frames, mean_alpha, entropy, boxes_image, image_hw, scale=1.0):
 
 
 def examples(frames, results, own_heads, boxes_image, image_hw, count=6):
-    """Frames with the largest causal effects: most attended box (yellow) and most causal box (magenta)."""
+    """Example frames (own command): most attended box in yellow, most causal (feature) box in magenta."""
     rows = np.arange(len(frames))
     alpha = results["attention"][rows, own_heads]
     effect = results["effect_feature"][rows, own_heads]
     steer = results["steer"][rows, own_heads]
-    picks = np.argsort(-effect.max(-1))[:count]
+    # Frames where the most attended box is not the most causal one first, then the largest effects.
+    disagree = alpha.argmax(-1) != effect.argmax(-1)
+    picks = np.lexsort((-effect.max(-1), ~disagree))[:count]
     scale = 176 / image_hw[0]  # panels 176 px high whatever the model's input size
     ph, pw = round(image_hw[0] * scale), round(image_hw[1] * scale)
     canvas = Image.new("RGB", (pw * 2, ph * ((len(picks) + 1) // 2)), "white")
