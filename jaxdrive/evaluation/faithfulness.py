@@ -28,7 +28,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import stats
 
 from jaxdrive import commands as commands_lib
 from jaxdrive.evaluation import saliency
@@ -153,9 +152,19 @@ def argmax_random_ties(x, rng):
     return np.argmax(ties * (1.0 + rng.random(x.shape)), axis=-1)
 
 
+def _average_ranks(x):
+    """Ranks 1..R along the last axis of [M, R], tied values sharing their mean rank."""
+    out = np.empty(x.shape, np.float64)
+    for i, row in enumerate(np.asarray(x)):
+        _, inverse, counts = np.unique(row, return_inverse=True, return_counts=True)
+        ends = np.cumsum(counts)
+        out[i] = ((ends - counts + 1 + ends) / 2.0)[inverse]
+    return out
+
+
 def spearman_rows(a, b):
     """Spearman correlation of each row pair [M, R] -> [M]; nan where a row is constant."""
-    ra, rb = stats.rankdata(a, axis=-1), stats.rankdata(b, axis=-1)
+    ra, rb = _average_ranks(a), _average_ranks(b)
     ra, rb = ra - ra.mean(-1, keepdims=True), rb - rb.mean(-1, keepdims=True)
     den = np.sqrt((ra**2).sum(-1) * (rb**2).sum(-1))
     with np.errstate(invalid="ignore", divide="ignore"):
