@@ -25,6 +25,9 @@ flags.DEFINE_integer("episodes", None, "Eval: at most this many start/goal pairs
 flags.DEFINE_integer("batch_episodes", 64, "Eval: episodes driven together in one batch.")
 flags.DEFINE_integer("seed", 0, "Eval: draws the routes of --suite=random (other suites are fixed).")
 flags.DEFINE_integer("gifs", 1, "Eval: GIFs (with attention) of this many successes and failures per task.")
+flags.DEFINE_integer(
+    "faithfulness", 256, "Eval: validation frames for the attention's faithfulness report (0: none)."
+)
 flags.DEFINE_bool(
     "fallback", False, "Eval: use the newest checkpoint that restores if the latest is damaged."
 )
@@ -92,6 +95,7 @@ def main(argv):
             batch_episodes=FLAGS.batch_episodes,
             gifs=FLAGS.gifs,
             fallback=FLAGS.fallback,
+            faithfulness_frames=FLAGS.faithfulness,
             seed=FLAGS.seed,
         )
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from jaxdrive import commands as commands_lib
 from jaxdrive import data_sources, input_pipeline, models
-from jaxdrive.evaluation import closed_loop, explain, metrics, restore, suites
+from jaxdrive.evaluation import closed_loop, explain, faithfulness, metrics, restore, suites
 from jaxdrive.evaluation import offline as offline_lib
 from jaxdrive.models import preprocess
 
@@ -39,10 +39,12 @@ def evaluate(
     fallback=False,
     out_dir=None,
     seed=0,
+    faithfulness_frames=0,
 ):
     """Evaluates the checkpoint of `workdir`; returns the results summary.
 
     seed: draws the routes of suite `random` (the other suites are fixed).
+    faithfulness_frames: validation frames for `faithfulness` (0: not run).
     """
     config, apply_fn, params, step = restore.load_model(workdir, step, fallback=fallback)
     out_dir = Path(out_dir or Path(workdir) / "eval" / suite)
@@ -52,6 +54,8 @@ def evaluate(
 
     if offline:
         offline_metrics(config, apply_fn, params, out_dir, workdir)
+    if faithfulness_frames and spec.variant != "no_attention":
+        faithfulness_report(config, apply_fn, params, workdir, faithfulness_frames, out_dir)
 
     seed = int(seed) if suite == "random" else 0
     groups = suites.get_suite(suite, tasks, towns, weathers, episodes)
@@ -150,6 +154,17 @@ def bare_inference_rate(apply_fn, params, batch, repeats=3):
     for _ in range(repeats):
         fn(params, frames, commands).block_until_ready()
     return batch * repeats / (time.perf_counter() - start)
+
+
+def faithfulness_report(config, apply_fn, params, workdir, frames, out_dir):
+    """The attention's faithfulness on validation frames -> out_dir/explanations/faithfulness.*"""
+    try:
+        return faithfulness.evaluate_workdir(
+            config, apply_fn, params, workdir, frames, out_dir=Path(out_dir) / "explanations"
+        )
+    except (ValueError, FileNotFoundError, OSError) as e:
+        print(f"Faithfulness skipped: the validation data is not available here ({e})")
+        return None
 
 
 def offline_metrics(config, apply_fn, params, out_dir, workdir):

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import commands as commands_lib
+from jaxdrive import data_sources, input_pipeline
 from jaxdrive.evaluation import saliency
 from jaxdrive.models import driving_model, preprocess
 
@@ -276,8 +277,6 @@ def evaluate_faithfulness(apply_fn, params, frames, expert_steer, commands, out_
 
 def validation_frames(config, workdir, count):
     """`count` frames spread evenly over the validation split: (frames, expert steer, commands)."""
-    from jaxdrive import data_sources, input_pipeline
-
     datasets = input_pipeline.create_datasets(config, folders=data_sources.folders(config, workdir))
     if datasets.validation is None:
         raise ValueError(f"{workdir}: the experiment's data has no validation split to explain")
