@@ -25,6 +25,9 @@ flags.DEFINE_integer("episodes", None, "Eval: at most this many start/goal pairs
 flags.DEFINE_integer("batch_episodes", 64, "Eval: episodes driven together in one batch.")
 flags.DEFINE_integer("seed", 0, "Eval: draws the routes of --suite=random (other suites are fixed).")
 flags.DEFINE_integer("gifs", 1, "Eval: GIFs (with attention) of this many successes and failures per task.")
+flags.DEFINE_bool(
+    "expert", False, "Eval: drive the simulator's expert instead (WORKDIR/eval/<suite>_expert)."
+)
 flags.DEFINE_integer(
     "faithfulness", 256, "Eval: validation frames for the attention's faithfulness report (0: none)."
 )
@@ -84,6 +87,13 @@ def main(argv):
     else:
         from jaxdrive.evaluation import evaluate
 
+        if FLAGS.expert:
+            out_dir = f"{FLAGS.workdir}/eval/{FLAGS.suite}_expert"
+            evaluate.evaluate_expert(
+                out_dir, FLAGS.suite, FLAGS.tasks, FLAGS.towns, weathers, FLAGS.episodes,
+                FLAGS.batch_episodes, FLAGS.seed,
+            )  # fmt: skip
+            return
         evaluate.evaluate(
             FLAGS.workdir,
             step=FLAGS.checkpoint,

@@ -101,6 +101,23 @@ def evaluate(
     return summary
 
 
+def evaluate_expert(out_dir, suite="corl2017", tasks=None, towns=None, weathers=None, episodes=None,
+                    batch_episodes=64, seed=0):  # fmt: skip
+    """The simulator's expert on a suite, the ceiling of any model's table -> out_dir/results.*"""
+    seed = int(seed) if suite == "random" else 0
+    ids = suites.episode_ids(suites.get_suite(suite, tasks, towns, weathers, episodes))
+    results, timing = drive_episodes(closed_loop.expert_policy(), None, ids, batch_episodes, seed=seed)
+    extra = {
+        "seed": seed,
+        "experiment": "expert",
+        "timing": timing,
+        "device": str(jax.devices()[0].device_kind),
+    }
+    summary = metrics.write_results(results, out_dir, "expert", suite, extra)
+    print((Path(out_dir) / "results.md").read_text())
+    return summary
+
+
 def drive_episodes(policy, params, ids, batch_episodes, seed=0, on_results=None, chunk=closed_loop.CHUNK):
     """Drives episodes `batch_episodes` at a time, continuously batched (all tasks, towns, weathers mixed).
 
