@@ -110,3 +110,17 @@ def test_training_with_a_dagger_round_reads_it_and_resumes(tmp_path):
     # The pipeline saved after the round is that of the base data plus the round.
     _, data_state, _ = ckpt.restore(mngr, jax.eval_shape(lambda: state))
     assert data_state["dataset"].count("+") == 1 and data_state["seed"] == config.seed + 1
+
+
+def test_the_paper_config_is_the_paper():
+    from experiments import paper
+    from jaxdrive import train_state
+    from jaxdrive.models import roi
+
+    c = paper.get_config()
+    assert tuple(c.model.image_hw) == (264, 600) and tuple(c.model.box_types) == roi.BOX_TYPES
+    assert (c.batch_size, c.learning_rate, c.num_epochs, c.num_train_steps) == (64, 1e-4, 20, -1)
+    assert c.lr_schedule == "constant" and train_state.learning_rate(c, 1000) == 1e-4
+    assert c.dagger.rounds == 0 and dagger.rounds_of(c, "/tmp/w", 123).total_steps == 123
+    assert c.data.source == "corl2017" and not c.data.augment and not c.data.balance_commands
+    assert c.model.variant == "attention" and c.model.compute_dtype == "float32"
