@@ -55,7 +55,7 @@ def get_config(arg=None):
 
     c.data = ml_collections.ConfigDict()
     # 'corl2017': a folder of CoRL2017 files (corl2017_dir); 'synthetic':
-    # small generated files, for smoke runs (see jaxdrive/data/sources.py).
+    # small generated files, for smoke runs (see jaxdrive/data_sources.py).
     c.data.source = "corl2017"
     # A folder of CoRL2017-layout HDF5 files (data_*.h5), or one with
     # SeqTrain/ and SeqVal/ inside. Empty: the experiment decides (see README).
@@ -72,7 +72,7 @@ def get_config(arg=None):
     c.data.validation_fraction = 0.1  # share of files held out when only one folder is given
     c.data.synthetic_files = 4
     c.data.synthetic_frames_per_file = 32
-    # source='sim': what the simulator's expert collects (jaxdrive.sim.collect).
+    # source='sim': what the simulator's expert collects (jaxdrive.sim_data).
     c.data.sim = ml_collections.ConfigDict()
     c.data.sim.town = "town1"
     c.data.sim.weathers = TRAIN_WEATHERS

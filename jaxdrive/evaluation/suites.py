@@ -20,7 +20,7 @@ NEW_WEATHERS = weather_lib.NEW_WEATHERS
 WEATHERS = TRAIN_WEATHERS + NEW_WEATHERS
 RANDOM = "random"  # the task name of the random suite's episodes
 RANDOM_EPISODES = 25  # random routes per town and weather unless `episodes` says
-# Random routes are drawn from seeds this far up, away from the seeds `sim.collect`
+# Random routes are drawn from seeds this far up, away from the seeds `sim_data.collect`
 # draws its training routes with (seed * 1_000_003 + episode).
 _RANDOM_SEED_BASE = 2**48
 # The paper's ablation subset: town1, per weather.
