@@ -68,10 +68,11 @@ def prepare(config, workdir):
                 seed=config.seed,
             )
         return [folder]
-    return _collect_sim(config.data.sim, folder)
+    return _collect_sim(config.data.sim, folders(config, workdir))
 
 
-def _collect_sim(sim, folder):
+def _collect_sim(sim, out):
+    """Collects the random-walk and coverage episodes into `out`, the folders of `folders()`."""
     routes = sim.get("routes", "random")
     if routes not in SIM_ROUTES:
         raise ValueError(f"config.data.sim.routes={routes!r}: expected one of {SIM_ROUTES}")
@@ -83,12 +84,8 @@ def _collect_sim(sim, folder):
         batch_size=sim.batch_episodes,
         noise_share=sim.get("noise_share", sim_data.sim_collect.NOISE_SHARE),
     )
-    folders = []
-    if routes in ("random", "random+coverage"):
-        sim_data.collect(folder, sim.episodes, files_per_episode=sim.files_per_episode, **kw)
-        folders.append(folder)
-    if routes in ("coverage", "random+coverage"):
-        target = folder if routes == "coverage" else coverage_folder(folder)
-        sim_data.collect(target, 0, files_per_episode=1, routes="coverage", **kw)
-        folders.append(target)
-    return folders
+    if routes != "coverage":
+        sim_data.collect(out[0], sim.episodes, files_per_episode=sim.files_per_episode, **kw)
+    if routes != "random":
+        sim_data.collect(out[-1], 0, files_per_episode=1, routes="coverage", **kw)
+    return out

@@ -70,13 +70,13 @@ def _check(town, weathers, frames_per_file, routes="random"):
 
 
 def _drive_and_write(out, episodes, make_scenario, frames_per_file, files_per_episode, batch_size,
-                     seed, desc, chunk_kw, progress=True, first_file=0):  # fmt: skip
+                     seed, desc, chunk_kw, progress=True):  # fmt: skip
     """Drives episodes in batches and writes their missing files; returns the paths written."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
 
     def path(episode, f):
-        return out / corl2017.file_name(first_file + episode * files_per_episode + f)
+        return out / corl2017.file_name(episode * files_per_episode + f)
 
     todo = [i for i in range(episodes) if not all(path(i, f).exists() for f in range(files_per_episode))]
     written = []
@@ -105,6 +105,20 @@ def _drive_and_write(out, episodes, make_scenario, frames_per_file, files_per_ep
     return written
 
 
+def _coverage_maker(town, weathers, seed, picked):
+    """make(i) -> the coverage scenario picked[i]; all are built at the first call, and
+    only if one is needed (building them takes a while, a resumed run may need none)."""
+    built = {}
+
+    def make(i):
+        if not built:
+            todo = [int(n) for n in picked]
+            built.update(enumerate(coverage.coverage_scenarios(town, weathers, seed, only=todo)[0]))
+        return built[i]
+
+    return make
+
+
 def collect(
     out,
     episodes,
@@ -123,15 +137,8 @@ def collect(
     weathers = _check(town, weathers, frames_per_file, routes)
     chunk_kw = {"noise_share": float(noise_share), "supersample": supersample}
     if routes == "coverage":
-        # Scenarios are drawn once (they take a while) and only for missing files.
-        all_scenarios = {}
-
-        def make(i):
-            if not all_scenarios:
-                all_scenarios.update(enumerate(coverage.coverage_scenarios(town, weathers, seed)[0]))
-            return all_scenarios[i]
-
         count = len(coverage.manoeuvres(town_lib.get_town(town))) * len(weathers)
+        make = _coverage_maker(town, weathers, seed, range(count))
         return _drive_and_write(out, count, make, frames_per_file, 1, batch_size, seed,
                                 "collect (coverage)", chunk_kw, progress)  # fmt: skip
     frames = frames_per_file * files_per_episode
@@ -188,13 +195,7 @@ def dagger_round(
         count = len(coverage.manoeuvres(town_lib.get_town(town))) * len(weathers)
         picked = np.random.default_rng(round_seed).permutation(count)[:episodes]
         episodes = len(picked)
-        built = {}
-
-        def make(i):
-            if not built:
-                todo = [int(n) for n in picked]
-                built.update(enumerate(coverage.coverage_scenarios(town, weathers, round_seed, only=todo)[0]))
-            return built[i]
+        make = _coverage_maker(town, weathers, round_seed, picked)
 
     chunk_kw = {
         "driver": _cached_driver(apply_raw, tuple(image_hw)),
