@@ -20,7 +20,7 @@ MANUAL_DIR ?=
 DATA_DIR   ?= data/tfds
 PYTEST_ARGS ?=
 
-.PHONY: install install-carla train eval test test-fast lint bench data collect sim-pictures explain explain-eval sweep report clean
+.PHONY: install install-carla install-browser train eval test test-fast lint bench data collect sim-pictures explain explain-eval sweep report clean
 
 install: $(STAMP)
 
@@ -33,6 +33,12 @@ $(STAMP): pyproject.toml requirements.lock
 # The CARLA 0.9.x client for the Leaderboard agent (docs/carla.md).
 install-carla: $(STAMP)
 	$(PY) -m pip install --quiet -c requirements.lock -e '.[dev,carla]'
+
+# Headless Chromium, which tests/test_viewer.py opens the episode viewer in (Debian's packages;
+# as root, as CI runs). A no-op where it is installed; without it that test is skipped.
+install-browser:
+	test -x /usr/bin/chromium || { apt-get update && \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y chromium chromium-driver; }
 
 train: $(STAMP)
 	$(PY) -m jaxdrive.main --mode=train --config=experiments/$(EXPERIMENT).py --workdir=$(WORKDIR) $(ARGS)

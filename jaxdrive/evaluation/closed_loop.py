@@ -68,6 +68,8 @@ def _drive_chunk(policy, params, states, length, record=False):
             out = {
                 "frame": frames,
                 "steer": steer,
+                # The expert's steer on the same state, for the viewer's timeline.
+                "expert_steer": jax.vmap(expert.policy)(s)[0],
                 "command": s.command,
                 "attention": attention,
                 "done": s.done,
@@ -82,7 +84,7 @@ def drive(policy, params, scenarios, keys, chunk=50, record=False, shard=True, m
 
     scenarios: stacked Scenario [B]; keys: [B] PRNG keys.
     Returns (final states [B], records or None, stats dict with steps and wall time).
-    With record=True, per-step frames, steer, command and attention are returned
+    With record=True, per-step frames, steer, expert_steer, command and attention are returned
     stacked [T, B, ...] (use for a few episodes only). With several devices and
     shard=True the episodes are split across them (the batch axis on the mesh;
     padded to a multiple of the device count, the padding dropped after).

@@ -20,7 +20,7 @@ import numpy as np
 
 from jaxdrive import commands as commands_lib
 from jaxdrive import data_sources, input_pipeline, models
-from jaxdrive.evaluation import closed_loop, explain, faithfulness, metrics, restore, suites
+from jaxdrive.evaluation import closed_loop, explain, faithfulness, metrics, restore, suites, viewer
 from jaxdrive.evaluation import offline as offline_lib
 from jaxdrive.models import preprocess
 
@@ -228,7 +228,7 @@ def _record(policy, params, ids, seed):
 def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, seed=0, episodes=()):
     """Figure-5 grid of frames of the suite's first episode; per task, GIF + attention NPZ of
     `gifs` successes and `gifs` failures among the `episodes` results (the suite's first episode
-    when there are none)."""
+    when there are none), and index.html, the episode viewer of those drives (viewer.py)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     examples = example_episodes(episodes, gifs) if gifs else []
@@ -239,6 +239,8 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, se
     explain.write_explanations(
         models.make_apply_fn(spec), params, records["frame"][t_idx, 0], out_dir, "figure5"
     )
+    results = {(e["task"], e["town"], e["weather"], e["index"]): e for e in episodes}
+    recorded = []
     for outcome, episode in examples:
         ids, records = _record(policy, params, [episode], seed)
         task, town, weather, index = ids[0]
@@ -260,4 +262,18 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, se
             steer=records["steer"][:steps, 0],
             head_names=np.asarray(commands_lib.HEAD_NAMES),
         )
-    print(f"Explanations in {out_dir}")
+        drive = {key: values[:steps, 0] for key, values in records.items() if values is not None}
+        recorded.append(
+            viewer.Episode(
+                name=name,
+                frames=drive["frame"],
+                attention=drive.get("attention"),
+                command=drive["command"],
+                steer=drive["steer"],
+                expert_steer=drive["expert_steer"],
+                result=results[episode],
+            )
+        )
+    title = f"Recorded episodes ({spec.variant})"
+    viewer.write_viewer(out_dir, recorded, spec.boxes_image, spec.image_hw, title)
+    print(f"Explanations in {out_dir} (episode viewer: {out_dir / 'index.html'})")
