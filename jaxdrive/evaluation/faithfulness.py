@@ -17,7 +17,12 @@ frame) and under the frame's own command:
   the boxes (`saliency`), and the feature causal effect itself (an oracle for
   single removals, not for sets).
 
-  python -m jaxdrive.evaluation.faithfulness --workdir=DIR [--frames=512]
+On frames of the simulator's expert drives, with the simulator's class maps
+as ground truth, the pointing game (`pointing`): how often the top box of
+the attention and of each baseline covers the road ahead or the road user
+on the route.
+
+  python -m jaxdrive.evaluation.faithfulness --workdir=DIR [--frames=512] [--pointing_frames=300]
 
 writes DIR/eval/explanations/faithfulness.{json,md} and PNG plots.
 """
@@ -71,6 +76,17 @@ def curves(spec, params, terms, ranks):
     return deletion, insertion
 
 
+def saliency_box_scores(spec, params, images, means):
+    """Each saliency baseline's map pooled into the boxes: {name: [B, heads, R]} (saliency.BASELINES).
+
+    means: saliency.box_means(spec.boxes_image, spec.image_hw).
+    """
+    return {
+        name: saliency.pool_to_boxes(fn(spec, params, images), means)
+        for name, fn in saliency.BASELINES.items()
+    }
+
+
 def chunk_fn(spec):
     """A jitted fn(params, frames uint8 [B, h, w, 3], random_scores, tie_noise [B, heads, R]) -> dict."""
     means = saliency.box_means(spec.boxes_image, spec.image_hw)
@@ -98,9 +114,9 @@ def chunk_fn(spec):
             "random": random_scores,
             "causal": out["effect_feature"],
         }
-        for name, fn in saliency.BASELINES.items():
-            scores[name] = saliency.pool_to_boxes(fn(spec, params, images), means)
-            out[f"score_{name}"] = scores[name]
+        for name, score in saliency_box_scores(spec, params, images, means).items():
+            scores[name] = score
+            out[f"score_{name}"] = score
         for name in ORDERS:
             out[f"deletion_{name}"], out[f"insertion_{name}"] = curves(
                 spec, params, terms, box_ranks(scores[name], tie_noise)
@@ -262,8 +278,13 @@ def summarise(results, expert_steer, commands, seed=0):
     return summary, mean_curves
 
 
-def evaluate_faithfulness(apply_fn, params, frames, expert_steer, commands, out_dir, seed=0, chunk=32):
-    """Runs everything on the frames and writes faithfulness.{json,md} and the PNGs; returns the JSON dict."""
+def evaluate_faithfulness(
+    apply_fn, params, frames, expert_steer, commands, out_dir, seed=0, chunk=32, pointing_game=None
+):
+    """Runs everything on the frames and writes faithfulness.{json,md} and the PNGs; returns the JSON dict.
+
+    pointing_game: `pointing.pointing_game`'s result, written beside, if given.
+    """
     from jaxdrive.evaluation import faithfulness_report
 
     start = time.perf_counter()
@@ -271,7 +292,7 @@ def evaluate_faithfulness(apply_fn, params, frames, expert_steer, commands, out_
     summary, mean_curves = summarise(results, expert_steer, commands, seed=seed)
     seconds = time.perf_counter() - start
     return faithfulness_report.write(
-        out_dir, apply_fn.spec, frames, results, summary, mean_curves, commands, seconds
+        out_dir, apply_fn.spec, frames, results, summary, mean_curves, commands, seconds, pointing_game
     )
 
 
@@ -291,11 +312,22 @@ def validation_frames(config, workdir, count):
     return np.concatenate(frames), np.concatenate(steer), np.concatenate(commands)
 
 
-def evaluate_workdir(config, apply_fn, params, workdir, frames=512, out_dir=None, seed=0):
-    """The report on `frames` validation frames, written to out_dir (default WORKDIR/eval/explanations)."""
+def evaluate_workdir(
+    config, apply_fn, params, workdir, frames=512, out_dir=None, seed=0, pointing_frames=None
+):
+    """The report on `frames` validation frames, written to out_dir (default WORKDIR/eval/explanations).
+
+    pointing_frames: frames of the pointing game (default pointing.FRAMES; 0 skips it).
+    """
+    from jaxdrive.evaluation import pointing
+
     frames, steer, commands = validation_frames(config, workdir, frames)
+    pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
+    game = pointing.pointing_game(apply_fn, params, pointing_frames, seed) if pointing_frames > 0 else None
     out_dir = Path(out_dir or Path(workdir) / "eval" / "explanations")
-    report = evaluate_faithfulness(apply_fn, params, frames, steer, commands, out_dir, seed=seed)
+    report = evaluate_faithfulness(
+        apply_fn, params, frames, steer, commands, out_dir, seed=seed, pointing_game=game
+    )
     return {**report, "out_dir": str(out_dir)}
 
 
@@ -308,8 +340,12 @@ def main(argv):
     f = flags.FLAGS
     if f.frames < 1:
         raise ValueError(f"--frames={f.frames}: expected at least 1")
+    if f.pointing_frames < 0:
+        raise ValueError(f"--pointing_frames={f.pointing_frames}: expected 0 (skip) or more")
     config, apply_fn, params, step = restore.load_model(f.workdir, f.checkpoint)
-    report = evaluate_workdir(config, apply_fn, params, f.workdir, f.frames, f.out, f.seed)
+    report = evaluate_workdir(
+        config, apply_fn, params, f.workdir, f.frames, f.out, f.seed, pointing_frames=f.pointing_frames
+    )
     print(f"step {step}: {report['frames']} frames in {report['seconds']:.0f} s; wrote {report['out_dir']}")
 
 
@@ -317,10 +353,14 @@ if __name__ == "__main__":
     from absl import flags
 
     from jaxdrive import errors
+    from jaxdrive.evaluation import pointing
 
     flags.DEFINE_string("workdir", None, "Training work directory.", required=True)
     flags.DEFINE_integer("checkpoint", None, "Step (default: the latest).")
     flags.DEFINE_integer("frames", 512, "Validation frames, spread evenly over the split.")
     flags.DEFINE_integer("seed", 0, "Seed of the random order and of tie-breaking.")
+    flags.DEFINE_integer(
+        "pointing_frames", pointing.FRAMES, "Simulator frames of the pointing game (0 skips it)."
+    )
     flags.DEFINE_string("out", None, "Output folder (default: WORKDIR/eval/explanations).")
     errors.run(main)

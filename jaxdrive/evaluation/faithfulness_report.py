@@ -108,7 +108,41 @@ def markdown(report):
         for grp, g in groups.items()
     ]
     lines += ["", "Plots: deletion_insertion.png, attention_heatmaps.png, causal_vs_attended.png.", ""]
+    if "pointing_game" in report:
+        lines += pointing_markdown(report["pointing_game"])
     return "\n".join(lines)
+
+
+def pointing_markdown(game):
+    """The pointing game's section: per target, a table method x command of hit rates."""
+    r = game["rules"]
+    lines = [
+        "## Pointing game (simulator ground truth)",
+        "",
+        f"{game['frames']} frames of the expert's drives ({len(game['episodes'])} episodes, one frame every "
+        f"{game['every_steps']} steps), {game['seconds']:.0f} s. The share of frames whose top box (under "
+        "the frame's own command) hits the target; `random` is the chance level (the share of the boxes "
+        "that hit). road_ahead: road or lane-marking pixels whose ground lies at most "
+        f"{r['ahead_distance_m']:g} m ahead and {r['ahead_half_width_m']:g} m either side of the car's axis; "
+        f"a box hits when at least {r['road_box_share']:.0%} of its pixels are road ahead. route_agent: the "
+        f"nearest vehicle or pedestrian within {r['on_route_m']:g} m of the next {r['route_ahead_m']:g} m of "
+        f"the route; a box hits when it holds at least {r['agent_target_share']:.0%} of the agent's pixels "
+        f"or at least {r['agent_box_share']:.0%} of its pixels are the agent. A frame counts for a target "
+        f"with at least {r['min_target_pixels']} target pixels (frames per column in the header).",
+        "",
+    ]
+    for target, t in game["targets"].items():
+        groups = list(t["frames"])
+        lines += [
+            f"### {target}",
+            "",
+            "| method | " + " | ".join(f"{g} ({t['frames'][g]})" for g in groups) + " |",
+            "|---" * (len(groups) + 1) + "|",
+        ]
+        for method, per_group in t["methods"].items():
+            lines.append(f"| {method} | " + " | ".join(_fmt(per_group[g], 2) for g in groups) + " |")
+        lines.append("")
+    return lines
 
 
 def plot_curves(path, mean_curves, orders):
@@ -183,8 +217,11 @@ def examples(frames, results, own_heads, boxes_image, image_hw, count=6):
     return canvas
 
 
-def write(out_dir, spec, frames, results, summary, mean_curves, commands, seconds):
-    """Writes faithfulness.json, faithfulness.md and the three PNGs into out_dir; returns the JSON dict."""
+def write(out_dir, spec, frames, results, summary, mean_curves, commands, seconds, pointing_game=None):
+    """Writes faithfulness.json, faithfulness.md and the three PNGs into out_dir; returns the JSON dict.
+
+    pointing_game: `pointing.pointing_game`'s result, the JSON's "pointing_game" section, if given.
+    """
     from jaxdrive.evaluation import faithfulness
 
     out_dir = Path(out_dir)
@@ -207,6 +244,8 @@ def write(out_dir, spec, frames, results, summary, mean_curves, commands, second
         "mean_curves": mean_curves,
         "boxes_image": np.asarray(spec.boxes_image).tolist(),
     }
+    if pointing_game is not None:
+        report["pointing_game"] = pointing_game
     (out_dir / "faithfulness.json").write_text(json.dumps(report, indent=1))
     (out_dir / "faithfulness.md").write_text(markdown(report))
     plot_curves(out_dir / "deletion_insertion.png", mean_curves["own"], faithfulness.ORDERS)

@@ -1,5 +1,7 @@
 """The simulator's functional API: reset(key, scenario), step(state, steer), observe(state).
 
+observe_classes(state) is the ground truth of observe's frame: its per-pixel class map.
+
 The car's route is replanned when it leaves it, as CARLA 0.8's planner does:
 once the car is wholly on a lane (past the junction) and far from its route,
 its route becomes the scenario's precomputed shortest route from that lane to
@@ -413,14 +415,13 @@ def step(state, steer, target_speed=dynamics.CRUISE_SPEED):
     return frozen.replace(scenario=sc)
 
 
-def observe(state, supersample=1):
-    """The camera frame uint8 [88, 200, 3] (the CoRL2017 crop) of the state."""
-    world = _world()
+def _camera_and_boxes(state):
+    """(camera xy [2], the boxes its frame traces: render.scene_boxes) of the state."""
     sc = state.scenario
     cam_xy = render.camera_pose(state.position, state.heading)
     vpose, ppose = traffic_poses(state)
     boxes = render.scene_boxes(
-        world.boxes[sc.town],
+        _world().boxes[sc.town],
         cam_xy,
         state.heading,
         vpose,
@@ -428,8 +429,21 @@ def observe(state, supersample=1):
         ppose,
         sc.pedestrian_active,
     )
+    return cam_xy, boxes
+
+
+def observe(state, supersample=1):
+    """The camera frame uint8 [88, 200, 3] (the CoRL2017 crop) of the state."""
+    sc = state.scenario
+    cam_xy, boxes = _camera_and_boxes(state)
     row = jnp.asarray(weather_lib.TABLE)[sc.weather]
-    return render.render(world, sc.town, row, cam_xy, state.heading, boxes, state.step, supersample)
+    return render.render(_world(), sc.town, row, cam_xy, state.heading, boxes, state.step, supersample)
+
+
+def observe_classes(state):
+    """The class map int32 [88, 200] of `observe`'s frame (render.CLASSES), pixel for pixel."""
+    cam_xy, boxes = _camera_and_boxes(state)
+    return render.classes(_world(), state.scenario.town, cam_xy, state.heading, boxes)
 
 
 # Frames rendered per group when a batch is rendered on one CPU device (see observe_batch).

@@ -10,11 +10,24 @@ pedestrians are boxes, hit by exact slab ray-box tests. To keep the cost fixed,
 only the K_STATIC nearest static boxes (and the nearest vehicles and
 pedestrians) are traced per frame.
 
+`classes` gives each pixel of a frame one of the eight CLASSES, from the same
+rays and the same nearest hit (box, ground or sky) as `render` (both read
+`_hits`), so the class map agrees with the frame pixel for pixel. The town's
+ground classes and the box kinds map onto them as follows: ROAD -> road;
+MARKING -> lane_marking; SIDEWALK, CURB and LOT (the bare ground of a
+building's plot, seen around its walls) -> sidewalk, the paved or bare ground
+off the road; GRASS (and the land beyond the map) -> vegetation; BUILDING and
+POLE (lamp poles, static structures like the walls) -> building; FOLIAGE (tree
+trunks and crowns) -> vegetation; VEHICLE -> vehicle; PEDESTRIAN -> pedestrian;
+a ray that meets neither box nor ground -> sky. Ground so far away that the
+haze hides it is still ground.
+
 Conventions: world x east, y north, z up (m); yaw in rad from +x, counter-clockwise.
 Rays are (forward, left, up) in the car's frame.
 """
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +46,37 @@ PITCH = np.radians(15.0)  # down
 
 K_STATIC, K_VEHICLES, K_PEDESTRIANS = 20, 6, 6
 _FAR = 1e9
+
+# The class map's classes (`classes`), named CLASS_* apart from the town's ground classes.
+CLASSES = ("road", "lane_marking", "sidewalk", "vehicle", "pedestrian", "building", "vegetation", "sky")
+(
+    CLASS_ROAD,
+    CLASS_LANE_MARKING,
+    CLASS_SIDEWALK,
+    CLASS_VEHICLE,
+    CLASS_PEDESTRIAN,
+    CLASS_BUILDING,
+    CLASS_VEGETATION,
+    CLASS_SKY,
+) = range(len(CLASSES))
+# The town's ground classes and box kinds -> classes, as the module docstring explains.
+_CLASS_OF_GROUND = {
+    world_lib.GRASS: CLASS_VEGETATION,
+    world_lib.ROAD: CLASS_ROAD,
+    world_lib.MARKING: CLASS_LANE_MARKING,
+    world_lib.SIDEWALK: CLASS_SIDEWALK,
+    world_lib.CURB: CLASS_SIDEWALK,
+    world_lib.LOT: CLASS_SIDEWALK,
+}
+_CLASS_OF_BOX = {
+    world_lib.BUILDING: CLASS_BUILDING,
+    world_lib.POLE: CLASS_BUILDING,
+    world_lib.FOLIAGE: CLASS_VEGETATION,
+    world_lib.VEHICLE: CLASS_VEHICLE,
+    world_lib.PEDESTRIAN: CLASS_PEDESTRIAN,
+}
+_GROUND_CLASS = np.array([_CLASS_OF_GROUND.get(c, CLASS_VEGETATION) for c in range(16)], np.int32)
+_BOX_CLASS = np.array([_CLASS_OF_BOX[k] for k in range(len(_CLASS_OF_BOX))], np.int32)
 
 
 def pixel_to_image(row, col):
@@ -324,15 +368,30 @@ def render(world, town, weather_row, cam_xy, cam_yaw, boxes, step, supersample=1
     boxes: world.Boxes [K] from scene_boxes, the first num_static of them without yaw;
     step: int32 [] (animates the rain).
     """
-    dx, dy, dz = _world_rays(cam_yaw, supersample)
-    t_ground = jnp.asarray(_ground_distance(supersample))
-    colour = _shade(world, town, weather_row, cam_xy, (dx, dy, dz), t_ground, boxes, num_static)
+    rays = _world_rays(cam_yaw, supersample)
+    hits = _hits(world, town, cam_xy, rays, _ground_distance(supersample), boxes, num_static)
+    colour = _shade(weather_row, cam_xy, rays, hits, boxes)
     h, wd = OUT_H * supersample, OUT_W * supersample
     colour = colour.reshape(3, h, wd)
     if supersample > 1:
         colour = colour.reshape(3, OUT_H, supersample, OUT_W, supersample).mean((2, 4))
     colour = _rain(colour, weather_lib.param(weather_row, "rain"), step)
     return jnp.transpose((jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8), (1, 2, 0))
+
+
+def classes(world, town, cam_xy, cam_yaw, boxes, num_static=K_STATIC):
+    """The class map int32 [88, 200] of the frame `render` draws: CLASSES indices, per pixel.
+
+    Each pixel's class is that of what render's ray through it meets first
+    (a box's kind, the ground's class, or the sky), from the same `_hits`.
+    Arguments as for `render` (one ray per pixel, as render's supersample=1).
+    """
+    rays = _world_rays(cam_yaw, 1)
+    hits = _hits(world, town, cam_xy, rays, _ground_distance(1), boxes, num_static)
+    hit_box, _, sky = _nearest(hits)
+    box_class = jnp.asarray(_BOX_CLASS)[jnp.take(boxes.kind, hits.box)]
+    cls = jnp.where(hit_box, box_class, jnp.asarray(_GROUND_CLASS)[hits.ground])
+    return jnp.where(sky, CLASS_SKY, cls).reshape(OUT_H, OUT_W)
 
 
 def render_camera(world, town, weather_row, cam_xy, cam_yaw, boxes, rows, cols, num_static=K_STATIC):
@@ -351,30 +410,70 @@ def render_camera(world, town, weather_row, cam_xy, cam_yaw, boxes, rows, cols, 
     dy = rays_car[:, 0] * s + rays_car[:, 1] * c
     up = rays_car[:, 2]
     t_ground = np.where(up < -1e-6, CAMERA_UP / -np.minimum(up, -1e-6), _FAR).astype(np.float32)
-    colour = _shade(world, town, weather_row, cam_xy, (dx, dy, jnp.asarray(up)), t_ground, boxes, num_static)
+    rays = (dx, dy, jnp.asarray(up))
+    hits = _hits(world, town, cam_xy, rays, t_ground, boxes, num_static)
+    colour = _shade(weather_row, cam_xy, rays, hits, boxes)
     colour = colour.reshape(3, len(rows), len(cols))
     return jnp.transpose((jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8), (1, 2, 0))
 
 
-def _shade(world, town, weather_row, cam_xy, rays, t_ground, boxes, num_static):
-    """Colour float [3, P] of world rays (dx, dy, dz) [P] from the camera at cam_xy, before rain.
+class _Hits(NamedTuple):
+    """What each of P rays from the camera meets: the nearest box, and the ground plane.
 
-    t_ground [P]: each ray's distance to the ground plane (_FAR above it).
+    t_box:    float32 [P]  distance to the nearest box (m), _FAR if none
+    box:      int32   [P]  that box's index in the traced boxes
+    axis:     int32   [P]  its face: 0 or 1 (a side, across the box's own x or y), 2 (the top)
+    t_ground: float32 [P]  distance to the ground plane (m), _FAR for rays above it
+    gx, gy:   float32 [P]  where the ray meets the ground (m; at most 5 km away)
+    ground:   int32   [P]  the ground class there (world.GRASS ...)
+    i, j:     int32   [P]  the ground map texel there (row, column)
     """
+
+    t_box: jax.Array
+    box: jax.Array
+    axis: jax.Array
+    t_ground: jax.Array
+    gx: jax.Array
+    gy: jax.Array
+    ground: jax.Array
+    i: jax.Array
+    j: jax.Array
+
+
+def _hits(world, town, cam_xy, rays, t_ground, boxes, num_static):
+    """The _Hits of world rays (dx, dy, dz) [P] from the camera at cam_xy; t_ground [P] as in _Hits."""
     dx, dy, dz = rays
     origin = (cam_xy[0], cam_xy[1], jnp.float32(CAMERA_UP))
     t_box, idx, axis = _trace((dx, dy, dz), origin, boxes, min(num_static, boxes.count))
     t_ground = jnp.asarray(t_ground)
+    tg = jnp.minimum(t_ground, 5e3)  # keeps far texel indices inside int32
+    gx, gy = cam_xy[0] + tg * dx, cam_xy[1] + tg * dy
+    texel, i, j = ground_lookup(world, town, gx, gy)
+    ground = (texel & 15).astype(jnp.int32)
+    return _Hits(t_box, idx, axis, t_ground, gx, gy, ground, i, j)
+
+
+def _nearest(hits):
+    """Which hit each ray shows: (box nearer than the ground [P], its distance t [P], sky [P])."""
+    hit_box = hits.t_box < hits.t_ground
+    t = jnp.minimum(hits.t_box, hits.t_ground)
+    return hit_box, t, t >= _FAR
+
+
+def _shade(weather_row, cam_xy, rays, hits, boxes):
+    """Colour float [3, P] of world rays (dx, dy, dz) [P] from the camera at cam_xy, before rain.
+
+    hits: their _Hits among `boxes` and the ground.
+    """
+    dx, dy, dz = rays
+    t_box, idx, axis = hits.t_box, hits.box, hits.axis
     w = weather_row
     light, ambient = _col(weather_lib.param(w, "light")), weather_lib.param(w, "ambient")
     sun = weather_lib.param(w, "sun_dir")
     wet = weather_lib.param(w, "wetness")
 
     # Ground.
-    tg = jnp.minimum(t_ground, 5e3)  # keeps far texel indices inside int32
-    gx, gy = cam_xy[0] + tg * dx, cam_xy[1] + tg * dy
-    texel, i, j = ground_lookup(world, town, gx, gy)
-    cls = (texel & 15).astype(jnp.int32)
+    cls, i, j, gx, gy = hits.ground, hits.i, hits.j, hits.gx, hits.gy
     ground = _ground_colour(cls, i, j, gx, gy) * light * (ambient + (1 - ambient) * jnp.maximum(sun[2], 0))
     paved = (
         (cls == world_lib.ROAD)
@@ -401,12 +500,11 @@ def _shade(world, town, weather_row, cam_xy, rays, t_ground, boxes, num_static):
     sky_d = _sky(w, dx, dy, dz)
     boxc = _box_colour(box, axis, local_x, local_y, z, sky_d) * light * lit
 
-    hit_box = t_box < t_ground
-    t = jnp.minimum(t_box, t_ground)
+    hit_box, t, sky = _nearest(hits)
     colour = jnp.where(hit_box, boxc, ground)
     haze = 1 - jnp.exp(-t / weather_lib.param(w, "haze_distance"))
     colour = colour * (1 - haze) + _col(weather_lib.param(w, "haze")) * haze
-    colour = jnp.where(t >= _FAR, sky_d, colour)
+    colour = jnp.where(sky, sky_d, colour)
     grey = colour.mean(0)
     return colour + 0.3 * weather_lib.param(w, "clouds") * (grey - colour)
 

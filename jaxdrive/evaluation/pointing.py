@@ -1,0 +1,266 @@
+"""The pointing game: does an explanation's top box cover what the simulator says matters?
+
+Ground truth comes from the simulator's class maps (`env.observe_classes`,
+pixel for pixel the frame `env.observe` renders) on frames of the expert's
+closed-loop drives (`expert_frames`: corl2017 navigation_dynamic episodes in
+both towns and all six weathers, one frame every EVERY steps). Two targets:
+
+- road_ahead: the road (road or lane-marking pixels) in the corridor ahead,
+  the pixels whose ray meets the ground at most AHEAD_DISTANCE m ahead of the
+  camera and at most AHEAD_HALF_WIDTH m (half a lane) left or right of the
+  car's axis: the lower middle of the frame, a trapezoid narrowing to the
+  horizon (`ahead_mask`). A box hits it when at least ROAD_BOX_SHARE of the
+  box's pixels are road ahead.
+- route_agent: the nearest vehicle or pedestrian on the route, the first
+  one along the next ROUTE_AHEAD m of the car's current route within
+  ON_ROUTE m (half a lane) of the lane centre (`route_agent`); its pixels are
+  those where the frame rendered with it as the only road user shows it and
+  the real frame shows a road user too (so buildings in front hide it; a
+  second road user of the same class in front of it would be counted as it).
+  A box hits it when at least AGENT_TARGET_SHARE of the agent's pixels lie in
+  the box, or at least AGENT_BOX_SHARE of the box's pixels are the agent.
+
+A frame counts for a target when the target has at least MIN_TARGET_PIXELS
+pixels. Methods, each under the frame's own command (the state's): attention
+(the most attended box), each saliency baseline pooled into the boxes
+(`faithfulness.saliency_box_scores`), ties broken at random; `random` is the
+chance level, the expected hit of a uniformly drawn box (the share of the
+boxes that hit, per frame). Boxes are the model's (`spec.boxes_image`),
+scaled from its input size to the 88 x 200 frame.
+"""
+
+import functools
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdrive import commands as commands_lib
+from jaxdrive.evaluation import explain, faithfulness, saliency, suites
+from jaxdrive.models import driving_model, preprocess
+from jaxdrive.sim import env, expert, render
+from jaxdrive.sim import scenarios as sim_scenarios
+from jaxdrive.sim import town as town_lib
+
+FRAMES = 300  # default number of frames of the pointing game
+EVERY = 10  # steps (1 s) between the frames of a drive, the first after EVERY steps
+TASK = "navigation_dynamic"  # the corl2017 task with traffic, and turns
+AHEAD_DISTANCE = 20.0  # m ahead of the camera
+AHEAD_HALF_WIDTH = town_lib.LANE_WIDTH / 2  # m either side of the car's axis
+ROUTE_AHEAD = 30  # m (waypoints) of the route searched for a road user
+ON_ROUTE = town_lib.LANE_WIDTH / 2  # m from the route's lane centre
+MIN_TARGET_PIXELS = 10
+ROAD_BOX_SHARE = 0.5
+AGENT_TARGET_SHARE, AGENT_BOX_SHARE = 0.5, 0.25
+TARGETS = ("road_ahead", "route_agent")
+METHODS = ("attention", *saliency.BASELINES, "random")
+GROUPS = (*commands_lib.HEAD_NAMES, "all")
+
+
+@functools.cache
+def ahead_mask():
+    """bool [88, 200]: pixels whose ray meets the ground in the corridor ahead (module docstring)."""
+    forward, left, up = np.moveaxis(render.camera_rays().astype(np.float64), -1, 0)
+    t = np.where(up < 0, render.CAMERA_UP / np.maximum(-up, 1e-9), np.inf)
+    return (up < 0) & (t * forward <= AHEAD_DISTANCE) & (np.abs(t * left) <= AHEAD_HALF_WIDTH)
+
+
+def route_agent(state):
+    """The nearest road user on the route ahead, one-hot: (vehicle [V], pedestrian [P]) bool.
+
+    All False when none is within ON_ROUTE m of the next ROUTE_AHEAD waypoints.
+    """
+    route_xy, _, waypoints, _ = env.current_route(state)
+    index = jnp.minimum(state.route_index + jnp.arange(ROUTE_AHEAD), waypoints - 1)
+    ahead = route_xy[index]  # [K, 2], 1 m apart
+    vpose, ppose = env.traffic_poses(state)
+    sc = state.scenario
+    poses = jnp.concatenate([vpose[:, :2], ppose[:, :2]])
+    active = jnp.concatenate([sc.vehicle_active, sc.pedestrian_active])
+    d2 = ((poses[:, None] - ahead[None]) ** 2).sum(-1)  # [V + P, K]
+    along = jnp.where(d2 < ON_ROUTE**2, jnp.arange(ROUTE_AHEAD)[None], ROUTE_AHEAD).min(-1)
+    along = jnp.where(active, along, ROUTE_AHEAD)
+    nearest = jnp.arange(len(active)) == jnp.argmin(along)
+    nearest = nearest & (along < ROUTE_AHEAD)
+    v = sc.vehicle_active.shape[0]
+    return nearest[:v], nearest[v:]
+
+
+def _sample(state):
+    """What the game reads of one state: frame, class map, the route agent's class map, command."""
+    vehicle, pedestrian = route_agent(state)
+    sc = state.scenario
+    alone = state.replace(
+        scenario=sc.replace(
+            vehicle_active=sc.vehicle_active & vehicle, pedestrian_active=sc.pedestrian_active & pedestrian
+        )
+    )
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), state, alone)
+    classes = jax.vmap(env.observe_classes)(both).astype(jnp.uint8)
+    return {
+        "frame": env.observe(state),
+        "classes": classes[0],
+        "agent_classes": classes[1],
+        "command": state.command,
+        "done": state.done,
+    }
+
+
+@functools.partial(jax.jit, static_argnames=("samples", "every"))
+def _drive(scenarios, keys, samples, every):
+    def episode(key, scenario):
+        def body(state, _):
+            state, _ = env.rollout(expert.policy, state, every)
+            return state, _sample(state)
+
+        return jax.lax.scan(body, env.reset(key, scenario), None, length=samples)[1]
+
+    return jax.vmap(episode)(keys, scenarios)
+
+
+def episodes(count):
+    """`count` corl2017 TASK episodes spread over both towns and all six weathers: [(task, town, w, i)]."""
+    pairs = [(town, w) for w in suites.WEATHERS for town in suites.TOWNS]
+    return [
+        (TASK, town, w, (7 * k + 3) % sim_scenarios.NUM_EPISODES)
+        for k, (town, w) in enumerate(pairs[i % len(pairs)] for i in range(count))
+    ]
+
+
+def expert_frames(ids, samples, every=EVERY, seed=0):
+    """The expert's drives of episodes ids, `samples` frames each, with their class maps.
+
+    Returns a dict of NumPy arrays: frame uint8 [N, 88, 200, 3]; classes and
+    agent_classes uint8 [N, 88, 200] (render.CLASSES; agent_classes with the
+    route agent as the only road user); command int32 [N]. Frames of finished
+    episodes are dropped.
+    """
+    scenarios = jax.tree.map(jnp.asarray, sim_scenarios.stack([suites.episode_scenario(e) for e in ids]))
+    keys = jax.random.split(jax.random.key(seed), len(ids))
+    out = jax.device_get(_drive(scenarios, keys, samples, every))
+    out = {k: np.asarray(v).reshape(-1, *np.shape(v)[2:]) for k, v in out.items()}
+    keep = ~out.pop("done")
+    return {k: v[keep] for k, v in out.items()}
+
+
+def targets(classes, agent_classes):
+    """Target masks bool [N, 88, 200] per TARGETS name, from class maps [N, 88, 200]."""
+    road = (classes == render.CLASS_ROAD) | (classes == render.CLASS_LANE_MARKING)
+    users = (render.CLASS_VEHICLE, render.CLASS_PEDESTRIAN)
+    return {
+        "road_ahead": road & ahead_mask(),
+        "route_agent": np.isin(agent_classes, users) & np.isin(classes, users),
+    }
+
+
+def frame_boxes(spec):
+    """bool [R, 88, 200]: the pixels of the 88 x 200 frame each of the model's boxes covers."""
+    scale = np.asarray([render.OUT_W / spec.image_hw[1], render.OUT_H / spec.image_hw[0]] * 2)
+    return explain.box_coverage(np.asarray(spec.boxes_image) * scale, (render.OUT_H, render.OUT_W))
+
+
+def box_hits(cover, target, min_box_share=None, min_target_share=None):
+    """bool [N, R]: box r hits frame n's target [N, H, W] by either share rule (None: not used).
+
+    cover: bool [R, H, W] (frame_boxes). min_box_share: of the box's pixels
+    that are target; min_target_share: of the target's pixels inside the box.
+    """
+    inside = np.einsum("nhw,rhw->nr", target.astype(np.float32), cover.astype(np.float32))
+    hit = np.zeros(inside.shape, bool)
+    if min_box_share is not None:
+        hit |= inside >= min_box_share * cover.sum((1, 2))[None]
+    if min_target_share is not None:
+        hit |= inside >= min_target_share * target.sum((1, 2))[:, None]
+    return hit
+
+
+def _scores_fn(spec):
+    means = saliency.box_means(spec.boxes_image, spec.image_hw)
+
+    def run(params, frames):
+        images = preprocess.frames_to_images(frames, spec.image_hw)
+        commands = jnp.full(frames.shape[:1], commands_lib.HEAD_TO_COMMAND[0], jnp.int32)
+        alpha = driving_model.apply(spec, params, images, commands)["attention_all"]
+        return {"attention": alpha, **faithfulness.saliency_box_scores(spec, params, images, means)}
+
+    return jax.jit(run)
+
+
+def box_scores(apply_fn, params, frames, chunk=32):
+    """Every head's box scores per method but random: {method: [N, heads, R]} for uint8 frames."""
+    spec = apply_fn.spec
+    if spec.variant == "no_attention":
+        raise ValueError("the 'no_attention' variant has no attention to test")
+    fn = _scores_fn(spec)
+    parts = []
+    for start in range(0, len(frames), chunk):
+        rows = np.asarray(frames[start : start + chunk])
+        take = len(rows)
+        out = fn(params, np.pad(rows, [(0, chunk - take), (0, 0), (0, 0), (0, 0)]))
+        parts.append({k: np.asarray(v)[:take] for k, v in out.items()})
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def summarise(scores, hits, valid, commands, seed=0):
+    """Hit rates per target, method and group: {target: {"frames": {group: n}, "methods": ...}}.
+
+    scores: {method: [N, heads, R]}; hits and valid: {target: bool [N, R] and [N]};
+    commands [N] codes. Each rate is faithfulness's {mean, ci95, n} over the frames.
+    """
+    own = np.asarray([commands_lib.COMMAND_TO_HEAD[int(c)] for c in commands])
+    rows = np.arange(len(own))
+    rng = np.random.default_rng(seed)
+    top = {m: faithfulness.argmax_random_ties(s[rows, own], rng) for m, s in scores.items()}
+    out = {}
+    for target in TARGETS:
+        hit = hits[target]
+        per_frame = {m: hit[rows, t].astype(np.float64) for m, t in top.items()}
+        per_frame["random"] = hit.mean(-1)
+        groups = {g: valid[target] & (own == h) for h, g in enumerate(commands_lib.HEAD_NAMES)}
+        groups["all"] = valid[target]
+        out[target] = {
+            "frames": {g: int(m.sum()) for g, m in groups.items()},
+            "methods": {
+                m: {g: faithfulness._mean_ci(x[mask]) for g, mask in groups.items()}
+                for m, x in per_frame.items()
+            },
+        }
+    return out
+
+
+def pointing_game(apply_fn, params, num_frames=FRAMES, seed=0):
+    """The pointing game on about num_frames expert frames: the JSON dict of faithfulness.json."""
+    start = time.perf_counter()
+    ids = episodes(min(num_frames, 2 * len(suites.WEATHERS)))
+    data = expert_frames(ids, math.ceil(num_frames / len(ids)), seed=seed)
+    data = {k: v[:num_frames] for k, v in data.items()}
+    drive_seconds = time.perf_counter() - start
+    scores = box_scores(apply_fn, params, data["frame"])
+    cover = frame_boxes(apply_fn.spec)
+    masks = targets(data["classes"], data["agent_classes"])
+    hits = {
+        "road_ahead": box_hits(cover, masks["road_ahead"], min_box_share=ROAD_BOX_SHARE),
+        "route_agent": box_hits(cover, masks["route_agent"], AGENT_BOX_SHARE, AGENT_TARGET_SHARE),
+    }
+    valid = {t: m.sum((1, 2)) >= MIN_TARGET_PIXELS for t, m in masks.items()}
+    return {
+        "frames": int(len(data["frame"])),
+        "episodes": [list(e) for e in ids],
+        "every_steps": EVERY,
+        "rules": {
+            "ahead_distance_m": AHEAD_DISTANCE,
+            "ahead_half_width_m": AHEAD_HALF_WIDTH,
+            "route_ahead_m": ROUTE_AHEAD,
+            "on_route_m": ON_ROUTE,
+            "min_target_pixels": MIN_TARGET_PIXELS,
+            "road_box_share": ROAD_BOX_SHARE,
+            "agent_target_share": AGENT_TARGET_SHARE,
+            "agent_box_share": AGENT_BOX_SHARE,
+        },
+        "methods": list(METHODS),
+        "targets": summarise(scores, hits, valid, data["command"], seed=seed),
+        "seconds": float(time.perf_counter() - start),
+        "drive_seconds": float(drive_seconds),
+    }
