@@ -1,13 +1,21 @@
-"""`make report`: every finished run of a sweep -> report.md with tables and pictures.
+"""`make report`: every run of a sweep -> report.md with intervals, paired comparisons and pictures.
 
-  python -m jaxdrive.report --sweep=paper_tables [--root=workdirs/sweeps] [--suite=corl2017]
+  python -m jaxdrive.report --sweep=cpu_tables [--root=workdirs/sweeps] [--suite=corl2017]
 
-Writes ROOT/<sweep>/report/report.md beside curves.png (training and
-validation loss), success.png (success by task and condition) and one
-attention figure per model (its Figure 5 grid).
+Runs named `<variant>_s<seed>` are seeds of one variant; any other name is a
+variant of one seed. A run's episodes are all those its final checkpoint drove
+in the fixed suites (ablation is a part of corl2017: an episode is driven
+once), or in `random` when that is the suite reported. Every cell is the mean
+over seeds with a 95% bootstrap interval (`evaluation/stats.py`); each variant
+is compared with the sweep's first, paired by episode, on the episodes both
+drove. Writes ROOT/<sweep>/report/report.md beside results.json (every
+number of the tables), success.png (success by condition, with intervals),
+curves.png (training and validation loss) and one attention figure per run.
 """
 
+import dataclasses
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -17,140 +25,402 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxdrive.evaluation import metrics  # noqa: E402
+from jaxdrive.errors import ConfigError  # noqa: E402
+from jaxdrive.evaluation import metrics, stats, suites  # noqa: E402
 from jaxdrive.evaluation import paper_results as paper  # noqa: E402
 
+SEED_SUFFIX = re.compile(r"_s(\d+)$")
+FIXED_SUITES = tuple(name for name in suites.SUITES if name != suites.RANDOM)
 
-def finished_runs(sweep_dir, suite):
-    """[(name, run record, results dict)] of runs with closed-loop results, in sweep order."""
+
+@dataclasses.dataclass
+class Run:
+    name: str
+    variant: str
+    record: dict
+    episodes: dict  # episode id -> result
+
+    @property
+    def workdir(self):
+        return Path(self.record["_dir"])
+
+
+def variant_of(run_name):
+    return SEED_SUFFIX.sub("", run_name)
+
+
+def load_runs(sweep_dir, suite):
+    """Runs of the sweep with closed-loop episodes at their trained step, in the sweep's order."""
     runs = []
-    for record_path in sorted(Path(sweep_dir).glob("*/run.json")):
+    for record_path in Path(sweep_dir).glob("*/run.json"):
         record = json.loads(record_path.read_text())
-        results = record_path.parent / "eval" / suite / "results.json"
-        if results.exists():
-            runs.append((record["name"], record, json.loads(results.read_text())))
-    return runs
+        record["_dir"] = str(record_path.parent)
+        names = [suite] if suite == suites.RANDOM else FIXED_SUITES
+        driven = metrics.driven_episodes(record_path.parent, record.get("trained_step"), names)
+        if driven and suite == suites.RANDOM:  # other seeds' routes are other episodes
+            saved = json.loads((record_path.parent / "eval" / suite / "results.json").read_text())
+            record["_random_seed"] = saved.get("seed")
+        if driven:
+            episodes = {metrics.episode_id(e): e for e in driven}
+            runs.append(Run(record["name"], variant_of(record["name"]), record, episodes))
+    return sorted(runs, key=lambda r: _sweep_order(sweep_dir).get(r.name, (1, r.name)))
 
 
-def _curves(sweep_dir, runs, path):
+def _sweep_order(sweep_dir):
+    from jaxdrive import sweep
+
+    try:
+        return {r.name: (0, i) for i, r in enumerate(sweep.load_sweep(Path(sweep_dir).name))}
+    except ConfigError:  # a sweep folder without a module: alphabetical
+        return {}
+
+
+def group_variants(runs):
+    """{variant: [runs]} in order of first appearance."""
+    groups = {}
+    for run in runs:
+        groups.setdefault(run.variant, []).append(run)
+    return groups
+
+
+def _common(runs, ids):
+    """The episode ids of `ids` that every run drove, in order."""
+    return [i for i in ids if all(i in r.episodes for r in runs)]
+
+
+def _matrix(runs, ids):
+    return np.array([[float(r.episodes[i]["success"]) for i in ids] for r in runs])
+
+
+# A table: rows of (label, cell of an episode id -> bool), each row one cell of the paper's table.
+def table4_rows():
+    return [
+        (
+            (c, t),
+            (paper.CONDITION_TITLES[c], paper.TASK_TITLES[t]),
+            lambda i, c=c, t=t: i[0] == t and metrics.condition(i[1], i[2]) == c,
+        )  # fmt: skip
+        for c in paper.CONDITIONS
+        for t in paper.TASKS
+    ]
+
+
+def ablation_rows():
+    return [((None, t), (paper.TASK_TITLES[t],), lambda i, t=t: i[0] == t) for t in paper.TASKS]
+
+
+def random_rows():
+    return [
+        ((c, suites.RANDOM), (paper.CONDITION_TITLES[c],), lambda i, c=c: metrics.condition(i[1], i[2]) == c)
+        for c in paper.CONDITIONS
+    ]
+
+
+def table(variants, ids, rows):
+    """Estimates per variant and row, and paired differences against the first variant.
+
+    rows: [(key, label columns, membership of an episode id)].
+    Returns {"rows": [(key, label columns)], "cells": {variant: {key or "average": Estimate}},
+    "differences": {variant: {...}}, "episodes": {variant: n common}}.
+    """
+    out = {"rows": [(k, label) for k, label, _ in rows], "cells": {}, "differences": {}, "episodes": {}}
+    names = list(variants)
+    reference = names[0] if names else None
+    for name in names:
+        runs = variants[name]
+        common = _common(runs, ids)
+        out["episodes"][name] = len(common)
+        out["cells"][name] = _estimates(_matrix(runs, common), common, rows) if common else {}
+        if name != reference:
+            both = _common(runs + variants[reference], ids)
+            if both:
+                out["differences"][name] = _differences(
+                    _matrix(runs, both), _matrix(variants[reference], both), both, rows
+                )
+    return out
+
+
+def _labels(ids, rows):
+    """Row index of each episode id (-1: in no row)."""
+    labels = np.full(len(ids), -1)
+    for r, (_, _, member) in enumerate(rows):
+        labels[[j for j, i in enumerate(ids) if member(i)]] = r
+    return labels
+
+
+def _estimates(matrix, ids, rows):
+    labels = _labels(ids, rows)
+    cells = {}
+    for r, (key, _, _) in enumerate(rows):
+        if (labels == r).any():
+            cells[key] = stats.success_interval(matrix[:, labels == r])
+    keep = labels >= 0
+    if keep.any():
+        cells["average"] = stats.success_interval(matrix[:, keep], labels[keep])
+    return cells
+
+
+def _differences(a, b, ids, rows):
+    labels = _labels(ids, rows)
+    cells = {}
+    for r, (key, _, _) in enumerate(rows):
+        if (labels == r).any():
+            cells[key] = stats.paired_difference(a[:, labels == r], b[:, labels == r])
+    keep = labels >= 0
+    if keep.any():
+        cells["average"] = stats.paired_difference(a[:, keep], b[:, keep], labels[keep])
+    return cells
+
+
+def _paper_value(kind, variant, key):
+    if kind == "table4":
+        name = {"attention": "attention", "all": "attention", "no_attention": "no_attention"}.get(variant)
+        if name is None:
+            return None
+        return paper.TABLE_4[name][key[0]][key[1]] if key != "average" else paper.TABLE_3_AVERAGE[name]
+    if kind == "ablation":
+        name = "all" if variant in ("attention", "all") else variant
+        if name not in paper.ABLATION:
+            return None
+        values = paper.ABLATION[name]
+        return values[key[1]] if key != "average" else round(float(np.mean(list(values.values()))))
+    return None
+
+
+HEADERS = {"table4": ("Condition", "Task"), "ablation": ("Task",), "random": ("Condition",)}
+
+
+def _markdown_table(result, kind, title):
+    names = list(result["cells"])
+    header = HEADERS[kind]
+    average = ("**Average**",) + ("all",) * (len(header) - 1)
+    lines = [f"## {title}", ""]
+    if not names:
+        return lines + ["No episodes yet.", ""]
+    lines += [
+        "Success % (mean over seeds) [95% interval]; episodes per seed in brackets in the header.",
+        "",
+        "| "
+        + " | ".join(header)
+        + " | "
+        + " | ".join(f"{n} ({result['episodes'][n]})" for n in names)
+        + " |",
+        "|" + " --- |" * (len(header) + len(names)),
+    ]
+    for key, label in result["rows"] + [("average", average)]:
+        cells = []
+        for name in names:
+            e = result["cells"][name].get(key)
+            ours = "-" if e is None else e.text()
+            ref = _paper_value(kind, name, key)
+            cells.append(ours if ref is None else f"{ours} ({ref})")
+        if any(c != "-" for c in cells):
+            lines.append("| " + " | ".join(label) + " | " + " | ".join(cells) + " |")
+    lines += ["", "In round brackets: the paper's CARLA number for that variant, where it has one.", ""]
+    if result["differences"]:
+        reference = names[0]
+        diff_names = list(result["differences"])
+        lines += [
+            f"Paired differences against `{reference}` (percentage points, same episodes) "
+            "[95% interval]; * where the interval excludes 0:",
+            "",
+            "| " + " | ".join(header) + " | " + " | ".join(f"{n} - {reference}" for n in diff_names) + " |",
+            "|" + " --- |" * (len(header) + len(diff_names)),
+        ]
+        for key, label in result["rows"] + [("average", average)]:
+            cells = []
+            for name in diff_names:
+                d = result["differences"][name].get(key)
+                cells.append("-" if d is None else d.text(signed=True) + (" *" if d.excludes_zero else ""))
+            if any(c != "-" for c in cells):
+                lines.append("| " + " | ".join(label) + " | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
+
+
+def _summary(variants, tables):
+    """One row per variant: its seeds, and each table's average with the paired difference."""
+    shown = {name: t for name, t in tables.items() if any(t[0]["cells"].values())}
+    reference = next(iter(variants))
+    header = ["Variant", "seeds"]
+    for _, kind, _ in shown.values():
+        header += [f"{kind} average %", f"{kind}: - {reference}"]
+    lines = ["## Summary", "", "| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for variant, runs in variants.items():
+        row = [variant, str(len(runs))]
+        for result, _, _ in shown.values():
+            e = result["cells"].get(variant, {}).get("average")
+            d = result["differences"].get(variant, {}).get("average")
+            row.append("-" if e is None else f"{e.text()} ({e.episodes} ep.)")
+            row.append("-" if d is None else d.text(signed=True) + (" *" if d.excludes_zero else ""))
+        lines.append("| " + " | ".join(row) + " |")
+    return lines + ["", "Averages are over the table's cells; * : the paired interval excludes 0.", ""]
+
+
+def _success_bars(result, path, title):
+    """Bars per variant with their intervals: one panel per condition (or one panel)."""
+    names = list(result["cells"])
+    keys = [(k, label) for k, label in result["rows"] if any(k in result["cells"][n] for n in names)]
+    if not names or not keys:
+        return False
+    panels = {}
+    for key, label in keys:
+        panels.setdefault(label[0] if len(label) > 1 else "", []).append((key, label[-1]))
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(3.2 * len(panels) + 1.5, 3.6), squeeze=False, sharey=True
+    )
+    width = 0.8 / len(names)
+    for ax, (panel, members) in zip(axes[0], panels.items(), strict=True):
+        for v, name in enumerate(names):
+            est = [result["cells"][name].get(k) for k, _ in members]
+            means = [e.mean if e else np.nan for e in est]
+            errors = [[e.mean - e.low if e else 0 for e in est], [e.high - e.mean if e else 0 for e in est]]
+            ax.bar(np.arange(len(members)) + v * width, means, width, yerr=errors, capsize=2,
+                   label=name, color=f"C{v}")  # fmt: skip
+        ax.set_xticks(np.arange(len(members)) + 0.4 - width / 2)
+        ax.set_xticklabels([label for _, label in members], fontsize=7, rotation=20)
+        ax.set_title(panel, fontsize=9)
+        ax.set_ylim(0, 105)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel("success % (95% interval)")
+    axes[0][-1].legend(fontsize=7, loc="lower right")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def _curves(runs, path):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for name, _, _ in runs:
-        lines = (Path(sweep_dir) / name / "metrics.jsonl").read_text().splitlines()
-        rows = [json.loads(x) for x in lines]
-        for ax, kind in zip(axes, ("train", "validation"), strict=False):
+    for run in runs:
+        metrics_path = run.workdir / "metrics.jsonl"
+        if not metrics_path.exists():
+            continue
+        rows = [json.loads(x) for x in metrics_path.read_text().splitlines()]
+        for ax, kind in zip(axes, ("train", "validation"), strict=True):
             pts = [(r["step"], r["loss"]) for r in rows if r["kind"] == kind and "loss" in r]
             if pts:
-                ax.plot(*zip(*pts, strict=False), marker="." if kind == "validation" else None, label=name)
-    for ax, title in zip(axes, ("training loss (MSE)", "validation loss (MSE)"), strict=False):
+                ax.plot(*zip(*pts, strict=True), marker="." if kind == "validation" else None, label=run.name)
+    for ax, title in zip(axes, ("training loss (MSE)", "validation loss (MSE)"), strict=True):
         ax.set_title(title)
         ax.set_xlabel("step")
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def _success_bars(runs, path):
-    cells = [
-        (c, t)
-        for c in paper.CONDITIONS
-        for t in paper.TASKS
-        if any(t in r["conditions"].get(c, {}) for _, _, r in runs)
-    ]
-    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(cells) + 2), 4))
-    width = 0.8 / max(len(runs), 1)
-    for i, (name, _, results) in enumerate(runs):
-        values = [results["conditions"].get(c, {}).get(t, {}).get("success", 0.0) for c, t in cells]
-        ax.bar(np.arange(len(cells)) + i * width, values, width, label=name)
-    ax.set_xticks(np.arange(len(cells)) + 0.4 - width / 2)
-    ax.set_xticklabels([f"{paper.TASK_TITLES[t]}\n{c.replace('_', ' ')}" for c, t in cells], fontsize=7)
-    ax.set_ylabel("success %")
-    ax.set_ylim(0, 105)
-    ax.legend(fontsize=8)
-    ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+def _attention_figure(run, suite):
+    candidates = [run.workdir / "eval" / suite / "explanations" / "figure5.png"]
+    candidates += sorted(run.workdir.glob("eval/*/explanations/figure5.png"))
+    return next((p for p in candidates if p.exists()), None)
 
 
-def _comparison_table(runs):
-    lines = [
-        "| Condition | Task | "
-        + " | ".join(n for n, _, _ in runs)
-        + " | paper Ours (CARLA) | paper no Att. (CARLA) |",
-        "| --- | --- |" + " --- |" * (len(runs) + 2),
-    ]
-    for c in paper.CONDITIONS:
-        for t in paper.TASKS:
-            vals = [r["conditions"].get(c, {}).get(t, {}).get("success") for _, _, r in runs]
-            if all(v is None for v in vals):
-                continue
-            cells = ["-" if v is None else f"{v:.0f}" for v in vals]
-            lines.append(
-                f"| {paper.CONDITION_TITLES[c]} | {paper.TASK_TITLES[t]} | "
-                + " | ".join(cells)
-                + f" | {paper.TABLE_4['attention'][c][t]} | {paper.TABLE_4['no_attention'][c][t]} |"
-            )
-    avg = ["-" if r["average_success"] is None else f"{r['average_success']:.0f}" for _, _, r in runs]
-    lines.append(
-        "| **Average** | all | "
-        + " | ".join(avg)
-        + f" | {paper.TABLE_3_AVERAGE['attention']} | {paper.TABLE_3_AVERAGE['no_attention']} |"
-    )
-    return "\n".join(lines)
+def _hours(run):
+    train = run.record.get("train_wall_s")
+    evaluate = 0.0
+    for path in run.workdir.glob("eval/*/results.json"):
+        timing = json.loads(path.read_text()).get("timing") or {}
+        evaluate += timing.get("wall_s_all_parts", timing.get("wall_s", 0.0))
+    return (None if train is None else train / 3600), evaluate / 3600
+
+
+def _json_table(result):
+    def cells(d):
+        return {
+            name: {
+                ("average" if k == "average" else "/".join(filter(None, k))): dataclasses.asdict(e)
+                for k, e in values.items()
+            }  # fmt: skip
+            for name, values in d.items()
+        }
+
+    return {"episodes": result["episodes"], "cells": cells(result["cells"]),
+            "differences": cells(result["differences"])}  # fmt: skip
 
 
 def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
-    """Writes ROOT/<sweep>/report/report.md (and its pictures); returns its path."""
+    """Writes ROOT/<sweep>/report/report.md (and results.json and pictures); returns its path."""
     sweep_dir = Path(root) / sweep
     out = sweep_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
-    runs = finished_runs(sweep_dir, suite)
-    lines = [f"# Sweep `{sweep}`: {len(runs)} finished run(s), suite `{suite}`", ""]
+    runs = load_runs(sweep_dir, suite)
+    lines = [f"# Sweep `{sweep}`: {len(runs)} run(s) with closed-loop results, suite `{suite}`", ""]
     if not runs:
         lines.append(f"No run has closed-loop results yet: run `make sweep SWEEP={sweep}` first.")
         (out / "report.md").write_text("\n".join(lines) + "\n")
         return out / "report.md"
+    variants = group_variants(runs)
     lines += [
-        "Success rates (%) in jaxdrive towns; the paper's columns are its CARLA numbers "
-        "(Cultrera et al. 2020), for reference only.",
+        "Success rates (%) in jaxdrive towns. Each cell is the mean over a variant's seeds with a 95% "
+        "percentile-bootstrap interval over episodes (stratified by cell) and seeds; comparisons are "
+        "paired by episode (same routes, weathers and traffic). The paper's numbers are from CARLA, "
+        "a different simulator: a reference, not a target of the same scale.",
         "",
-        "| Run | experiment | trained steps | average success % | device |",
-        "| --- | --- | --- | --- | --- |",
+        "| Run | experiment | trained steps | variant | episodes driven | train h | eval h | device |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for name, record, results in runs:
-        avg = results["average_success"]
+    for run in runs:
+        train_h, eval_h = _hours(run)
+        devices = {json.loads(p.read_text()).get("device") for p in run.workdir.glob("eval/*/results.json")}
         lines.append(
-            f"| {name} | {record['experiment']} | {record.get('trained_step')} | "
-            f"{'-' if avg is None else f'{avg:.0f}'} | {results.get('device', '-')} |"
+            f"| {run.name} | {run.record['experiment']} | {run.record.get('trained_step')} | {run.variant} | "
+            f"{len(run.episodes)} | {'-' if train_h is None else f'{train_h:.2f}'} | {eval_h:.2f} | "
+            f"{', '.join(sorted(d for d in devices if d)) or '-'} |"
         )
-    lines += ["", "## Success by task and condition (paper Table 4 layout)", "", _comparison_table(runs), ""]
-    if sweep == "ablation":
-        summaries = {name: results for name, _, results in runs}
-        lines += ["## Ablation (paper layout)", "", metrics.ablation_markdown(summaries), ""]
-    _curves(sweep_dir, runs, out / "curves.png")
-    _success_bars(runs, out / "success.png")
-    lines += [
-        "## Training curves",
-        "",
-        "![curves](curves.png)",
-        "",
-        "## Success by task and condition",
-        "",
-        "![success](success.png)",
-        "",
-        "## Attention (paper Figure 5 style: follow, left, right, straight)",
-        "",
-    ]
-    for name, _, _ in runs:
-        figure = sweep_dir / name / "eval" / suite / "explanations" / "figure5.png"
-        if figure.exists():
-            shutil.copyfile(figure, out / f"attention_{name}.png")
-            lines += [f"### {name}", "", f"![attention {name}](attention_{name}.png)", ""]
+    lines.append("")
+
+    if suite == suites.RANDOM:
+        seeds = {r.name: r.record.get("_random_seed") for r in runs}
+        ids = sorted({i for r in runs for i in r.episodes})
+        tables = {"random": (table(variants, ids, random_rows()), "random", f"Random routes (seeds {seeds})")}
+    else:
+        table4_ids = suites.episode_ids(suites.get_suite("corl2017"))
+        ablation_ids = suites.episode_ids(suites.get_suite("ablation"))
+        tables = {
+            "table4": (
+                table(variants, table4_ids, table4_rows()),
+                "table4",
+                "Success by task and condition (paper Table 4 layout, corl2017 suite)",
+            ),  # fmt: skip
+            "ablation": (
+                table(variants, ablation_ids, ablation_rows()),
+                "ablation",
+                "Box ablation (paper Table 3 layout: the ablation suite, town1, all weathers)",
+            ),  # fmt: skip
+        }
+    payload = {"sweep": sweep, "suite": suite, "runs": [r.name for r in runs], "tables": {}}
+    lines += _summary(variants, tables)
+    for name, (result, kind, title) in tables.items():
+        if not any(result["cells"].values()):
+            continue
+        full = {"table4": 1200, "ablation": 300}.get(name)
+        lines += _markdown_table(result, kind, title)
+        partial = [v for v, n in result["episodes"].items() if full and n < full]
+        if partial:
+            lines += [
+                f"Partial: {', '.join(partial)} drove fewer than the suite's {full} episodes so far.",
+                "",
+            ]
+        if _success_bars(result, out / f"success_{name}.png", title):
+            lines += [f"![success {name}](success_{name}.png)", ""]
+        payload["tables"][name] = _json_table(result)
+    (out / "results.json").write_text(json.dumps(payload, indent=1))
+
+    _curves(runs, out / "curves.png")
+    lines += ["## Training curves", "", "![curves](curves.png)", "",
+              "## Attention (paper Figure 5 style: follow, left, right, straight)", ""]  # fmt: skip
+    for run in runs:
+        figure = _attention_figure(run, suite)
+        if figure is not None:
+            shutil.copyfile(figure, out / f"attention_{run.name}.png")
+            lines += [f"### {run.name}", "", f"![attention {run.name}](attention_{run.name}.png)", ""]
         else:
-            lines += [f"### {name}", "", "No attention figure (the model has no attention).", ""]
+            lines += [f"### {run.name}", "", "No attention figure (the model has no attention).", ""]
     (out / "report.md").write_text("\n".join(lines))
     return out / "report.md"
 

@@ -1,7 +1,7 @@
 """Sweeps: train and evaluate every run of `experiments/sweeps/<name>.py`, skipping finished work.
 
   python -m jaxdrive.sweep --sweep=ablation [--root=workdirs/sweeps] [--set=num_train_steps=300]
-      [--suite=corl2017 --tasks=... --episodes=...] [--shard=0/2]
+      [--suite=corl2017 --tasks=... --episodes=...] [--shard=0/2] [--train_only] [--runs=a,b]
 
 Each run trains in ROOT/<sweep>/<run>/ (an interrupted run resumes from its
 last checkpoint; a finished one is skipped) and is then evaluated (skipped when
@@ -14,11 +14,13 @@ import ast
 import dataclasses
 import importlib
 import json
+import time
 from pathlib import Path
 
 from jaxdrive.errors import ConfigError
 
 RUN_FILE = "run.json"
+PART_KEYS = ("tasks", "towns", "weathers", "episodes", "seed")  # eval filters that pick a part of a suite
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,12 +101,22 @@ def parse_shard(text):
     return int(index), int(count)
 
 
-def run_sweep(sweep, root="workdirs/sweeps", overrides=None, eval_kwargs=None, shard=(0, 1)):
-    """Trains and evaluates the sweep's runs of this shard; returns their work directories."""
+def run_sweep(
+    sweep, root="workdirs/sweeps", overrides=None, eval_kwargs=None, shard=(0, 1), train_only=False, only=()
+):
+    """Trains and evaluates the sweep's runs of this shard; returns their work directories.
+
+    train_only: train every run first and evaluate none (a later call evaluates them).
+    only: run names to take (default: all), e.g. to evaluate finished runs before training more.
+    """
     from jaxdrive import train
     from jaxdrive.evaluation import evaluate
 
     runs = load_sweep(sweep)
+    unknown = sorted(set(only) - {r.name for r in runs})
+    if unknown:
+        raise ConfigError(f"sweep {sweep} has no run(s) {unknown}; its runs: {[r.name for r in runs]}")
+    runs = [r for r in runs if not only or r.name in only]
     index, count = shard
     eval_kwargs = dict(eval_kwargs or {})
     suite = eval_kwargs.setdefault("suite", "corl2017")
@@ -123,21 +135,35 @@ def run_sweep(sweep, root="workdirs/sweeps", overrides=None, eval_kwargs=None, s
         )
         if record.get("trained_step") is None:
             print(f"[{sweep}/{run.name}] training ({run.experiment})", flush=True)
-            state = train.train_and_evaluate(config, workdir)
+            start = time.perf_counter()
+            try:
+                state = train.train_and_evaluate(config, workdir, raise_on_preemption=True)
+            except train.Preempted as e:  # not finished: the next `make sweep` resumes this run
+                print(f"[{sweep}/{run.name}] {e}", flush=True)
+                raise SystemExit(143) from e
             record["trained_step"] = int(state.step)
+            record["train_wall_s"] = record.get("train_wall_s", 0.0) + time.perf_counter() - start
             record_path.write_text(json.dumps(record, indent=1, default=str))
         else:
             print(f"[{sweep}/{run.name}] trained to step {record['trained_step']}: skipped")
+        workdirs.append(workdir)
+        if train_only:
+            continue
         results = workdir / "eval" / suite / "results.json"
         evaluated = results.exists() and json.loads(results.read_text()).get("step") == record["trained_step"]
-        if record.get("evaluated") != [suite, record["trained_step"]] or not evaluated:
+        # A part of a suite (--towns=town2, --episodes=5, ...) is a different piece of work.
+        part = {k: v for k, v in eval_kwargs.items() if k in PART_KEYS and v}
+        done = record.get("evaluated_parts", [])
+        key = [suite, record["trained_step"], part]
+        if not part and record.get("evaluated") == key[:2]:  # written before parts were told apart
+            done = done + [key]
+        if key not in done or not evaluated:
             print(f"[{sweep}/{run.name}] evaluating on {suite}", flush=True)
             evaluate.evaluate(workdir, **eval_kwargs)
-            record["evaluated"] = [suite, record["trained_step"]]
+            record["evaluated_parts"] = done + [key]
             record_path.write_text(json.dumps(record, indent=1, default=str))
         else:
             print(f"[{sweep}/{run.name}] evaluated: skipped")
-        workdirs.append(workdir)
     return workdirs
 
 
@@ -153,11 +179,12 @@ def main(argv):
         "towns": f.towns,
         "weathers": [int(w) for w in f.weathers],
         "episodes": f.episodes,
+        "seed": f.seed,
     }
-    run_sweep(f.sweep, f.root, parse_assignments(f.set), eval_kwargs, (index, count))
+    run_sweep(f.sweep, f.root, parse_assignments(f.set), eval_kwargs, (index, count), f.train_only, f.runs)
     from jaxdrive import report
 
-    if index == 0:
+    if index == 0 and not f.train_only:
         print(f"Report: {report.write_report(f.sweep, f.root, f.suite)}")
 
 
@@ -174,5 +201,8 @@ if __name__ == "__main__":
     flags.DEFINE_list("towns", [], "Only these towns.")
     flags.DEFINE_list("weathers", [], "Only these weathers.")
     flags.DEFINE_integer("episodes", None, "At most this many episodes per task, town and weather.")
+    flags.DEFINE_integer("seed", 0, "Draws the routes of suite random (the same for every run).")
+    flags.DEFINE_list("runs", [], "Only these runs of the sweep (default: all).")
+    flags.DEFINE_bool("train_only", False, "Train every run, evaluate none (evaluate with a later call).")
     flags.DEFINE_string("shard", "0/1", "i/N: run only runs i, i+N, ... (one process per device or host).")
     errors.run(main)

@@ -60,12 +60,23 @@ def num_train_steps(config, steps_per_epoch):
     return int(config.num_epochs * steps_per_epoch)
 
 
-def train_and_evaluate(config, workdir):
+class Preempted(Exception):
+    """Training stopped on SIGTERM after checkpointing `step`; running it again resumes there."""
+
+    def __init__(self, step):
+        super().__init__(f"stopped by SIGTERM after checkpointing step {step}; run it again to resume")
+        self.step = step
+
+
+def train_and_evaluate(config, workdir, raise_on_preemption=False):
     """Trains the experiment `config` in `workdir`; returns the final TrainState.
 
     Writes checkpoints (with the config and the data position) under
     workdir/checkpoints, metrics to workdir/metrics.jsonl, TensorBoard events
     to workdir/tensorboard and DAgger rounds' files to workdir/dagger.
+    On SIGTERM it checkpoints and returns the state reached, or, with
+    raise_on_preemption, raises Preempted (for callers that go on to other
+    work, such as a sweep, and must not take the run as finished).
     """
     config_checks.check_config(config)  # a bad value fails now, not after the data is built
     workdir = Path(workdir)
@@ -120,6 +131,8 @@ def train_and_evaluate(config, workdir):
                     break
     finally:
         hooks.close()
+    if preemption.requested and raise_on_preemption:
+        raise Preempted(step)
     return state
 
 

@@ -206,3 +206,25 @@ def test_example_episodes_are_a_success_and_a_failure_per_task_shortest_first():
         ("success", ("straight", "town1", 1, 4)),
     ]
     assert len(evaluate.example_episodes(results, per_outcome=2)) == 5
+
+
+def test_an_episode_driven_in_one_suite_counts_in_every_suite_that_holds_it(tmp_path):
+    from jaxdrive.evaluation import evaluate
+
+    def e(task, index, success=True):
+        return {"task": task, "town": "town1", "weather": 1, "index": index, "success": success}
+
+    def write(suite, step, episodes, variant="attention", seed=0):
+        out = tmp_path / "eval" / suite
+        out.mkdir(parents=True)
+        (out / "results.json").write_text(
+            json.dumps({"step": step, "seed": seed, "variant": variant, "episodes": episodes})
+        )
+
+    write("ablation", 100, [e("straight", 0), e("one_turn", 3, False)])
+    write("smoke", 50, [e("straight", 1)])  # another checkpoint: not this one's result
+    write("random", 100, [e("random", 0)])  # random routes are not fixed episodes
+    write("corl2017_expert", 100, [e("straight", 2)])  # not a suite's folder
+    shared = evaluate.shared_episodes(tmp_path, 100, "corl2017")
+    assert shared == [e("one_turn", 3, False), e("straight", 0)]
+    assert evaluate.shared_episodes(tmp_path, 100, "ablation") == []

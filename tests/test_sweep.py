@@ -1,5 +1,7 @@
 """Sweeps and reports: two tiny runs give a report with both rows; a rerun skips both."""
 
+import json
+
 import pytest
 
 from jaxdrive import report, sweep
@@ -18,6 +20,12 @@ def test_sweeps_list_the_papers_comparisons():
         "independent_rois": "independent_rois",
     }
     assert len(sweep.load_sweep("lr_batch")) == 9
+    cpu = {r.name: r for r in sweep.load_sweep("cpu_tables")}
+    assert list(cpu)[:4] == ["attention_s0", "no_attention_s0", "attention_s1", "no_attention_s1"]
+    assert all(r.experiment == "default" for r in cpu.values())
+    assert cpu["no_big_v_s0"].overrides["model.box_types"] == ("big_h", "medium", "small")
+    for run in cpu.values():  # every run is a valid config
+        sweep.apply_overrides(sweep.load_experiment(run.experiment), run.overrides)
 
 
 def test_overrides_are_checked():
@@ -35,13 +43,69 @@ def test_overrides_are_checked():
 @pytest.mark.slow
 def test_tiny_sweep_reports_both_runs_and_skips_them_on_rerun(tmp_path, capsys):
     eval_kwargs = {"suite": "smoke", "tasks": ["straight"], "towns": ["town2"], "gifs": 0}
+    sweep.run_sweep("tiny", tmp_path, {}, eval_kwargs, train_only=True)
+    assert not list(tmp_path.glob("tiny/*/eval")) and len(list(tmp_path.glob("tiny/*/run.json"))) == 2
     sweep.run_sweep("tiny", tmp_path, {}, eval_kwargs)
     path = report.write_report("tiny", tmp_path, "smoke")
     text = path.read_text()
     assert "| attention | smoke | 12 |" in text and "| no_attention | smoke | 12 |" in text
-    for picture in ("curves.png", "success.png", "attention_attention.png"):
+    for picture in ("curves.png", "success_table4.png", "attention_attention.png"):
         assert (path.parent / picture).exists()
     capsys.readouterr()
     sweep.run_sweep("tiny", tmp_path, {}, eval_kwargs)
     out = capsys.readouterr().out
     assert out.count("trained to step 12: skipped") == 2 and out.count("evaluated: skipped") == 2
+
+
+def _handmade_run(sweep_dir, name, successes, suite="ablation"):
+    """A finished run folder: run.json and its suite's results.json (ids from the ablation suite)."""
+    from jaxdrive.evaluation import suites
+
+    ids = suites.episode_ids(suites.get_suite("ablation"))[: len(successes)]
+    workdir = sweep_dir / name
+    (workdir / "eval" / suite).mkdir(parents=True)
+    (workdir / "run.json").write_text(json.dumps({"name": name, "experiment": "default", "trained_step": 7}))
+    episodes = [
+        {"task": t, "town": town, "weather": w, "index": i, "success": bool(s)}
+        for (t, town, w, i), s in zip(ids, successes, strict=True)
+    ]
+    results = {"step": 7, "seed": 0, "variant": "attention", "device": "cpu", "episodes": episodes}
+    (workdir / "eval" / suite / "results.json").write_text(json.dumps(results))
+
+
+def test_report_on_seeds_shows_means_intervals_and_one_row_per_variant(tmp_path):
+    sweep_dir = tmp_path / "handmade"
+    n = 40  # the first 40 ablation episodes: straight, town1, weathers 1-4
+    _handmade_run(sweep_dir, "good_s0", [1] * n)
+    _handmade_run(sweep_dir, "good_s1", [1] * (n - 4) + [0] * 4)
+    _handmade_run(sweep_dir, "bad_s0", [0] * n)
+    _handmade_run(sweep_dir, "bad_s1", [1] * 10 + [0] * (n - 10))
+    text = report.write_report("handmade", tmp_path, "corl2017").read_text()
+    summary = text.split("## Summary")[1].split("##")[0]
+    rows = [line for line in summary.splitlines() if line.startswith("| bad") or line.startswith("| good")]
+    assert len(rows) == 2  # one row per variant, not per seed
+    bad, good = sorted(rows)
+    assert good.startswith("| good | 2 |") and "95 [" in good  # mean of 100 and 90
+    assert bad.startswith("| bad | 2 |") and "12 [" in bad  # mean of 0 and 25
+    # No sweep module: variants in name order, so `bad` is the reference of the differences.
+    assert "+82 [" in good and "*" in good  # good - bad, paired, distinguishable from 0
+    payload = json.loads((tmp_path / "handmade" / "report" / "results.json").read_text())
+    straight = payload["tables"]["ablation"]["cells"]["good"]["straight"]
+    assert straight["mean"] == 95 and straight["seeds"] == 2 and straight["low"] < 95 <= straight["high"]
+    assert (tmp_path / "handmade" / "report" / "success_ablation.png").exists()
+
+
+def test_a_run_stopped_by_sigterm_is_not_taken_as_trained(tmp_path, monkeypatch):
+    from jaxdrive import train
+
+    def preempted(config, workdir, raise_on_preemption=False):
+        assert raise_on_preemption  # the sweep must be told, not handed a part-trained state
+        raise train.Preempted(5)
+
+    monkeypatch.setattr(train, "train_and_evaluate", preempted)
+    with pytest.raises(SystemExit) as stop:
+        sweep.run_sweep("tiny", tmp_path, {}, {"suite": "smoke"})
+    assert stop.value.code == 143
+    record = tmp_path / "tiny" / "attention" / "run.json"
+    assert not record.exists() or "trained_step" not in json.loads(record.read_text())
+    assert not (tmp_path / "tiny" / "no_attention").exists()  # the sweep stopped there

@@ -47,6 +47,7 @@ def evaluate(
     faithfulness_frames: validation frames for `faithfulness` (0: not run).
     """
     config, apply_fn, params, step = restore.load_model(workdir, step, fallback=fallback)
+    out_dir_given = out_dir is not None
     out_dir = Path(out_dir or Path(workdir) / "eval" / suite)
     out_dir.mkdir(parents=True, exist_ok=True)
     spec = apply_fn.spec
@@ -64,7 +65,13 @@ def evaluate(
     # Results of another checkpoint (or of other random routes) are not merged.
     same = saved.get("step") == step and saved.get("seed", 0) == seed
     previous = saved.get("episodes", []) if same else []
-    done = {(e["task"], e["town"], e["weather"], e["index"]) for e in previous}
+    wanted = set(suites.episode_ids(groups))
+    if suite != "random" and not out_dir_given:
+        # An episode is driven once: the fixed suites share episodes (ablation is a
+        # part of corl2017), and the same checkpoint drives a shared one the same way.
+        borrowed = [e for e in shared_episodes(workdir, step, suite) if metrics.episode_id(e) in wanted]
+        previous = metrics.merge_episodes(borrowed, previous)
+    done = {metrics.episode_id(e) for e in previous}
     todo = [i for i in suites.episode_ids(groups) if i not in done]
     policy = closed_loop.model_policy(apply_fn.raw, spec.image_hw)
     extra = {
@@ -84,6 +91,9 @@ def evaluate(
     timing["inference_images_per_s"] = bare_inference_rate(apply_fn, params, timing.get("slots") or 1)
     if timing["steady_frames_per_s"]:
         timing["closed_loop_vs_inference"] = timing["steady_frames_per_s"] / timing["inference_images_per_s"]
+    # Wall time of every part of this suite driven with this checkpoint (for CPU-hour accounting).
+    before = saved.get("timing", {}) if same else {}
+    timing["wall_s_all_parts"] = before.get("wall_s_all_parts", before.get("wall_s", 0.0)) + timing["wall_s"]
     extra["timing"] = timing
     summary = metrics.write_results(episodes_all, out_dir, spec.variant, suite, extra)
     print((out_dir / "results.md").read_text())
@@ -99,6 +109,12 @@ def evaluate(
             policy, params, spec, groups, out_dir / "explanations", gifs, seed, episodes_all
         )
     return summary
+
+
+def shared_episodes(workdir, step, suite):
+    """Episodes of checkpoint `step` already driven in the other fixed suites of `workdir`."""
+    others = [name for name in suites.SUITES if name not in (suite, suites.RANDOM)]
+    return metrics.driven_episodes(workdir, step, others)
 
 
 def evaluate_expert(out_dir, suite="corl2017", tasks=None, towns=None, weathers=None, episodes=None,

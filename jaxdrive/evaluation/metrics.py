@@ -191,10 +191,34 @@ def _json_default(v):
     raise TypeError(f"not JSON serialisable: {type(v)}")
 
 
+def episode_id(result):
+    """(task, town, weather, index) of an episode's result dict."""
+    return (result["task"], result["town"], int(result["weather"]), int(result["index"]))
+
+
+def driven_episodes(workdir, step, suite_names):
+    """Episodes checkpoint `step` of `workdir` drove in the given suites (eval/<suite>/results.json).
+
+    The fixed suites share episodes (ablation is a part of corl2017), and the
+    simulator is deterministic given an episode's key, which depends on the
+    episode's identity only: a shared episode's result is the same in each.
+    Expert results and results of other checkpoints are left out.
+    """
+    found = []
+    for name in suite_names:
+        path = Path(workdir) / "eval" / name / "results.json"
+        if not path.exists():
+            continue
+        other = json.loads(path.read_text())
+        if other.get("step") == step and other.get("seed", 0) == 0 and other.get("variant") != "expert":
+            found = merge_episodes(found, other.get("episodes", []))
+    return found
+
+
 def merge_episodes(*episode_lists):
     """Results of suites run in parts: later runs of the same episode replace earlier ones."""
     merged = {}
     for eps in episode_lists:
         for e in eps:
-            merged[(e["task"], e["town"], int(e["weather"]), int(e["index"]))] = e
+            merged[episode_id(e)] = e
     return [merged[k] for k in sorted(merged)]
