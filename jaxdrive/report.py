@@ -343,6 +343,62 @@ def _json_table(result):
             "differences": cells(result["differences"])}  # fmt: skip
 
 
+FAITHFUL_ORDERS = ("attention", "gradient", "grad_cam", "visual_backprop")
+
+
+def _faithfulness(run, suite):
+    """The run's faithfulness.json (`make explain-eval`, or `make eval` with --faithfulness), or None."""
+    candidates = [run.workdir / "eval" / suite / "explanations" / "faithfulness.json"]
+    candidates += sorted(run.workdir.glob("eval/*/explanations/faithfulness.json"))
+    path = next((p for p in candidates if p.exists()), None)
+    return None if path is None else json.loads(path.read_text())
+
+
+def _faithfulness_lines(runs, suite):
+    """One row per run with attention: is it faithful, and does it point where the simulator says?"""
+    rows = []
+    for run in runs:
+        report = _faithfulness(run, suite)
+        if report is None:
+            continue
+        own = report["groups"]["own"]
+
+        def ci(entry, digits=3):
+            return f"{entry['mean']:.{digits}f} ± {entry['ci95']:.{digits}f}"
+
+        cells = [run.name, str(own["frames"]), ci(own["entropy_nats"], 2),
+                 ci(own["causal"]["attention"]["spearman"], 2),
+                 f"{own['causal']['attention']['top_attended_is_most_causal']:.2f}"]  # fmt: skip
+        for order in FAITHFUL_ORDERS:
+            entry = own["orders"].get(order, {}).get("deletion_auc_delta_minus_random")
+            cells.append("-" if entry is None else ci(entry))
+        game = report.get("pointing_game", {}).get("targets", {}).get("road_ahead", {}).get("methods", {})
+        for method in (*FAITHFUL_ORDERS, "random"):
+            entry = game.get(method, {}).get("all")
+            cells.append("-" if entry is None else f"{entry['mean']:.2f}")
+        rows.append("| " + " | ".join(cells) + " |")
+    if not rows:
+        return []
+    header = ["run", "frames", "entropy (nats)", "Spearman(alpha, effect)", "top = most causal"]
+    header += [f"deletion AUC - random: {o}" for o in FAITHFUL_ORDERS]
+    header += [f"road ahead hit: {m}" for m in (*FAITHFUL_ORDERS, "random")]
+    return [
+        "## Faithfulness of the explanations",
+        "",
+        "Per run with attention, on validation frames under their own command (`make explain-eval`): "
+        "the attention's entropy, the rank correlation of the attention with the causal effect of "
+        "zeroing each box's weight, how often the top-attended box is the most causal one, the "
+        "deletion-curve area of |delta steer| above a random order (higher: the order finds what "
+        "the steer depends on sooner), and the pointing game on simulator frames (share of frames "
+        "whose top box covers the road ahead; `random` is chance). ± is 1.96 standard errors.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + " --- |" * len(header),
+        *rows,
+        "",
+    ]
+
+
 def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
     """Writes ROOT/<sweep>/report/report.md (and results.json and pictures); returns its path."""
     sweep_dir = Path(root) / sweep
@@ -411,6 +467,7 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
         payload["tables"][name] = _json_table(result)
     (out / "results.json").write_text(json.dumps(payload, indent=1))
 
+    lines += _faithfulness_lines(runs, suite)
     _curves(runs, out / "curves.png")
     lines += ["## Training curves", "", "![curves](curves.png)", "",
               "## Attention (paper Figure 5 style: follow, left, right, straight)", ""]  # fmt: skip

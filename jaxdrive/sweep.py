@@ -180,6 +180,7 @@ def main(argv):
         "weathers": [int(w) for w in f.weathers],
         "episodes": f.episodes,
         "seed": f.seed,
+        "faithfulness_frames": f.faithfulness,
     }
     run_sweep(f.sweep, f.root, parse_assignments(f.set), eval_kwargs, (index, count), f.train_only, f.runs)
     from jaxdrive import report
@@ -202,6 +203,7 @@ if __name__ == "__main__":
     flags.DEFINE_list("weathers", [], "Only these weathers.")
     flags.DEFINE_integer("episodes", None, "At most this many episodes per task, town and weather.")
     flags.DEFINE_integer("seed", 0, "Draws the routes of suite random (the same for every run).")
+    flags.DEFINE_integer("faithfulness", 256, "Frames of each run's faithfulness report (0: none).")
     flags.DEFINE_list("runs", [], "Only these runs of the sweep (default: all).")
     flags.DEFINE_bool("train_only", False, "Train every run, evaluate none (evaluate with a later call).")
     flags.DEFINE_string("shard", "0/1", "i/N: run only runs i, i+N, ... (one process per device or host).")
