@@ -79,7 +79,7 @@ sweep: $(STAMP)
 	$(PY) -m jaxdrive.sweep --sweep=$(SWEEP) --root=$(SWEEP_ROOT) --suite=$(SUITE) $(ARGS)
 
 report: $(STAMP)
-	$(PY) -m jaxdrive.report --sweep=$(SWEEP) --root=$(SWEEP_ROOT) --suite=$(SUITE)
+	$(PY) -m jaxdrive.report --sweep=$(SWEEP) --root=$(SWEEP_ROOT) --suite=$(SUITE) $(ARGS)
 
 # Attention explanation of an image file or of frames of a CoRL2017 file.
 explain: $(STAMP)

@@ -1,6 +1,7 @@
 """`make report`: every run of a sweep -> report.md with intervals, paired comparisons and pictures.
 
   python -m jaxdrive.report --sweep=cpu_tables [--root=workdirs/sweeps] [--suite=corl2017]
+      [--export=results/cpu_tables]
 
 Runs named `<variant>_s<seed>` are seeds of one variant; any other name is a
 variant of one seed. A run's episodes are all those its final checkpoint drove
@@ -482,12 +483,38 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
     return out / "report.md"
 
 
+# What `export` copies of a run: enough to rebuild the report, no checkpoints or data.
+EXPORTED = ("run.json", "metrics.jsonl", "eval/*/results.json", "eval/*/results.md",
+            "eval/*/explanations/figure5.png", "eval/*/explanations/faithfulness.json",
+            "eval/*/explanations/faithfulness.md")  # fmt: skip
+
+
+def export(sweep, root, dest):
+    """Copies the report and each run's results (not its checkpoints) to dest/, for committing.
+
+    `python -m jaxdrive.report --sweep=S --root=dest/..` rebuilds the report from the copy.
+    """
+    sweep_dir, dest = Path(root) / sweep, Path(dest)
+    for run_json in sorted(sweep_dir.glob("*/run.json")):
+        run_dir = run_json.parent
+        for pattern in EXPORTED:
+            for path in run_dir.glob(pattern):
+                target = dest / run_dir.name / path.relative_to(run_dir)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(path, target)
+    if (sweep_dir / "report").exists():
+        shutil.copytree(sweep_dir / "report", dest / "report", dirs_exist_ok=True)
+    return dest
+
+
 def main(argv):
     del argv
     from absl import flags
 
     f = flags.FLAGS
     print(f"Report: {write_report(f.sweep, f.root, f.suite)}")
+    if f.export:
+        print(f"Exported to {export(f.sweep, f.root, f.export)}")
 
 
 if __name__ == "__main__":
@@ -498,4 +525,5 @@ if __name__ == "__main__":
     flags.DEFINE_string("sweep", None, "Sweep name.", required=True)
     flags.DEFINE_string("root", "workdirs/sweeps", "Where the sweep's runs are.")
     flags.DEFINE_string("suite", "corl2017", "Which suite's results to report.")
+    flags.DEFINE_string("export", None, "Also copy the report and the runs' results (no checkpoints) here.")
     errors.run(main)
