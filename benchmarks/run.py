@@ -1,6 +1,6 @@
 """`make bench`: speed of the paper's model and its surroundings, as JSON and a table.
 
-    python -m benchmarks.run [--only=model,roi,matmul,input,sim,eval] [--rounds=N]
+    python -m benchmarks.run [--only=model,conv,roi,matmul,input,sim,eval] [--rounds=N]
                              [--no-torch] [--no-bf16] [--plain-xla]
 
 Writes benchmarks/results/<machine>_<UTC time>/<part>.json and summary.json
@@ -23,7 +23,7 @@ import traceback
 from pathlib import Path
 
 RESULTS = Path(__file__).parent / "results"
-PARTS = ("matmul", "model", "profile", "roi", "input", "sim", "eval")
+PARTS = ("matmul", "model", "profile", "conv", "roi", "input", "sim", "eval")
 
 
 def _parse(argv=None):
@@ -146,6 +146,10 @@ def table(summary):
             rows.append((f"  {cat}", f"{v['ms']:.0f} ms", f"{v['percent']:.1f}%", ""))
     elif "error" in prof:
         rows.append(("train step profile", prof["error"], "", ""))
+    if summary.get("conv"):
+        from benchmarks import bench_conv
+
+        rows += bench_conv.rows(summary["conv"])
     r = summary.get("roi")
     if r:
         rows.append((f"roi pool (batch {summary.get('batch')})", f"fwd {r['forward_ms']:.2f} ms",
@@ -202,6 +206,9 @@ def main(argv=None):
             config, args.batch, args.rounds, args.steps_per_round, with_torch, not args.no_bf16
         ),
         "profile": lambda: importlib.import_module("benchmarks.profile_step").run(config, args.batch),
+        "conv": lambda: importlib.import_module("benchmarks.bench_conv").run(
+            config, args.batch, args.rounds, args.steps_per_round
+        ),
         "roi": lambda: bench_model.roi_pool_op(bench_model._spec(config), args.batch),
         "input": lambda: importlib.import_module("benchmarks.bench_input").run(),
         "sim": lambda: importlib.import_module("benchmarks.bench_sim").run(),

@@ -52,6 +52,9 @@ def get_config(arg=None):
     c.model.head_sizes = (512, 128, 50, 10)
     # 'float32' (faithful) or 'bfloat16': compute dtype; parameters stay float32.
     c.model.compute_dtype = "float32"
+    # Convolution algorithms (jaxdrive/models/conv.py): 'xla' (XLA's own), 'auto'
+    # (measured once per shape, cached on disk), one algorithm, or one per layer.
+    c.model.conv_impl = "xla"
 
     c.data = ml_collections.ConfigDict()
     # 'corl2017': a folder of CoRL2017 files (corl2017_dir); 'synthetic':

@@ -17,7 +17,8 @@ from jaxdrive.sim import weather as weather_lib
 
 def check_config(config):
     """Raises the error of the first value of `config` that training cannot use."""
-    models.spec_from_config(config.model)
+    # conv_impl='auto' is checked here, and measured when the model is built.
+    models.spec_from_config(config.model, measure_conv=False)
     rounds = dagger.rounds_of(config, "", max(int(config.num_train_steps), 0))
     # With num_epochs the step count waits for the data: then only the schedule's
     # name and a negative warmup can be checked here.

@@ -2,7 +2,7 @@
 
 import jax
 
-from jaxdrive.models import layers
+from jaxdrive.models import conv, layers
 
 # (kernel, stride, output channels) per layer, paper Table 1.
 LAYERS = ((5, 2, 24), (5, 2, 36), (5, 2, 48), (3, 1, 64), (3, 1, 64))
@@ -17,6 +17,15 @@ def layer_output_hw(image_hw):
         h, w = (h - kernel) // stride + 1, (w - kernel) // stride + 1
         sizes.append((h, w))
     return sizes
+
+
+def layer_shapes(image_hw, in_channels=3):
+    """[conv.LayerShape] of the five layers for an input of `image_hw`."""
+    shapes, hw, c = [], tuple(image_hw), in_channels
+    for i, ((kernel, stride, out), out_hw) in enumerate(zip(LAYERS, layer_output_hw(image_hw), strict=True)):
+        shapes.append(conv.LayerShape(hw, c, kernel, stride, out, input_grad=i > 0))
+        hw, c = out_hw, out
+    return shapes
 
 
 def output_hw(image_hw):
@@ -39,9 +48,13 @@ def init(key, in_channels=3):
     return params
 
 
-def apply(params, images):
-    """images [B, H, W, 3] -> features [B, H', W', 64] (26 x 68 for 264 x 600)."""
+def apply(params, images, conv_impl=None):
+    """images [B, H, W, 3] -> features [B, H', W', 64] (26 x 68 for 264 x 600).
+
+    conv_impl: one `conv.ALGORITHMS` name per layer; None is 'xla' for all.
+    """
     x = images
-    for p, (_, stride, _) in zip(params, LAYERS, strict=False):
-        x = jax.nn.relu(layers.conv(p, x, stride))
+    conv_impl = conv_impl or ("xla",) * len(LAYERS)
+    for p, (_, stride, _), name in zip(params, LAYERS, conv_impl, strict=False):
+        x = jax.nn.relu(conv.conv(p, x, stride, name))
     return x

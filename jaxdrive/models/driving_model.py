@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import commands as commands_lib
-from jaxdrive.models import attention, backbone, heads, layers, roi
+from jaxdrive.models import attention, backbone, conv, heads, layers, roi
 
 VARIANTS = ("attention", "no_attention", "independent_rois")
 
@@ -31,6 +31,7 @@ class ModelSpec:
     compute_dtype: str
     boxes_image: np.ndarray  # [R, 4] image pixels (x0, y0, x1, y1)
     boxes_feature: np.ndarray  # [R, 4] feature-map cells
+    conv_impl: tuple = ("xla",) * len(backbone.LAYERS)  # a `conv.ALGORITHMS` name per layer
 
     @property
     def num_regions(self):
@@ -41,7 +42,13 @@ class ModelSpec:
         return self.pool_size[0] * self.pool_size[1] * backbone.OUT_CHANNELS
 
 
-def spec_from_config(model_config):
+def spec_from_config(model_config, measure_conv=True):
+    """The ModelSpec of `config.model`; clear errors for bad values.
+
+    model.conv_impl='auto' measures the conv algorithms here (once per shape,
+    cached on disk, see `conv`); measure_conv=False leaves 'auto' unresolved,
+    for checking a config without the measurement.
+    """
     variant = model_config.variant
     if variant not in VARIANTS:
         raise ValueError(f"config.model.variant={variant!r}: expected one of {VARIANTS}")
@@ -54,6 +61,9 @@ def spec_from_config(model_config):
     if dtype not in ("float32", "bfloat16"):
         raise ValueError(f"config.model.compute_dtype={dtype!r}: expected 'float32' or 'bfloat16'")
     boxes = roi.roi_grid(image_hw, box_types)
+    conv_impl = conv.resolve(
+        model_config.get("conv_impl", "xla"), backbone.layer_shapes(image_hw), dtype, measure_conv
+    )
     return ModelSpec(
         variant=variant,
         image_hw=image_hw,
@@ -64,6 +74,7 @@ def spec_from_config(model_config):
         compute_dtype=dtype,
         boxes_image=boxes,
         boxes_feature=roi.image_to_feature_boxes(boxes, image_hw, feature_hw),
+        conv_impl=conv_impl,
     )
 
 
@@ -100,7 +111,8 @@ def apply(spec, params, images, commands):
 
 def backbone_features(spec, params, images):
     """images [B, H, W, 3] in [0, 1] -> the last conv layer's maps [B, H', W', 64]."""
-    return backbone.apply(params["backbone"], images.astype(jnp.dtype(spec.compute_dtype)))
+    images = images.astype(jnp.dtype(spec.compute_dtype))
+    return backbone.apply(params["backbone"], images, spec.conv_impl)
 
 
 def apply_with(spec, params, images, commands, attention_override=None, region_mask=None):

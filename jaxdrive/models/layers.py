@@ -60,13 +60,15 @@ def _conv_direct(x, w, stride):
     )
 
 
-def _conv_space_to_depth(x, w, stride):
+def _conv_space_to_depth(x, w, stride, inner=None):
     """The same VALID strided conv as a stride-1 conv on s x s blocks of the input.
 
     x is cut into s x s blocks stacked on channels ([B, H/s, W/s, s*s*C]), the
     k x k kernel is zero-padded to a multiple of s and cut the same way
     (ceil(k/s) x ceil(k/s) taps of s*s*C channels). Same sums (the padded taps
     are zeros), but no strided windows, whose gradients XLA CPU runs slowly.
+    inner(x, w, 1) runs that stride-1 conv; XLA's direct conv unless given
+    (`conv.py` passes Winograd).
     """
     s, k = stride, w.shape[0]
     b, h, wd, c = x.shape
@@ -79,7 +81,7 @@ def _conv_space_to_depth(x, w, stride):
     kb = -(-k // s)
     w = jnp.pad(w, ((0, kb * s - k), (0, kb * s - k), (0, 0), (0, 0)))
     w = w.reshape(kb, s, kb, s, c, -1).transpose(0, 2, 1, 3, 4, 5).reshape(kb, kb, s * s * c, -1)
-    return _conv_direct(x, w, 1)[:, :out_h, :out_w]
+    return (inner or _conv_direct)(x, w, 1)[:, :out_h, :out_w]
 
 
 def init_stacked_dense(key, num_stacks, in_features, out_features, scale="lecun"):
