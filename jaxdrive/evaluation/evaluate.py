@@ -104,10 +104,8 @@ def evaluate(
         f"bare inference {timing['inference_images_per_s']:.1f} images/s"
     )
 
-    if spec.variant != "no_attention":
-        write_explanation_pictures(
-            policy, params, spec, groups, out_dir / "explanations", gifs, seed, episodes_all
-        )
+    pictures = out_dir / "explanations"
+    write_explanation_pictures(policy, params, spec, groups, pictures, gifs, seed, episodes_all)
     return summary
 
 
@@ -244,17 +242,20 @@ def _record(policy, params, ids, seed):
 def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, seed=0, episodes=()):
     """Figure-5 grid of frames of the suite's first episode; per task, GIF + attention NPZ of
     `gifs` successes and `gifs` failures among the `episodes` results (the suite's first episode
-    when there are none), and index.html, the episode viewer of those drives (viewer.py)."""
+    when there are none), and index.html, the episode viewer of those drives (viewer.py).
+    A model without attention gets the viewer only (frames and steer, no boxes)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    attention = spec.variant != "no_attention"
     examples = example_episodes(episodes, gifs) if gifs else []
-    first = examples[0][1] if examples else suites.episode_ids(groups)[0]
-    _, records = _record(policy, params, [first], seed)
-    # Figure 5: four moments of the episode, each under all four commands.
-    t_idx = np.linspace(0, len(records["frame"]) - 1, 4).astype(int)
-    explain.write_explanations(
-        models.make_apply_fn(spec), params, records["frame"][t_idx, 0], out_dir, "figure5"
-    )
+    if attention:
+        first = examples[0][1] if examples else suites.episode_ids(groups)[0]
+        _, records = _record(policy, params, [first], seed)
+        # Figure 5: four moments of the episode, each under all four commands.
+        t_idx = np.linspace(0, len(records["frame"]) - 1, 4).astype(int)
+        explain.write_explanations(
+            models.make_apply_fn(spec), params, records["frame"][t_idx, 0], out_dir, "figure5"
+        )
     results = {(e["task"], e["town"], e["weather"], e["index"]): e for e in episodes}
     recorded = []
     for outcome, episode in examples:
@@ -262,6 +263,20 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, se
         task, town, weather, index = ids[0]
         steps = int((~records["done"][:, 0]).sum())
         name = f"{task}_{outcome}_{town}_w{weather}_{index}"
+        drive = {key: values[:steps, 0] for key, values in records.items() if values is not None}
+        recorded.append(
+            viewer.Episode(
+                name=name,
+                frames=drive["frame"],
+                attention=drive.get("attention"),
+                command=drive["command"],
+                steer=drive["steer"],
+                expert_steer=drive["expert_steer"],
+                result=results[episode],
+            )
+        )
+        if not attention:
+            continue
         explain.episode_gif(
             out_dir / f"{name}.gif",
             records["frame"][:steps:2, 0],
@@ -277,18 +292,6 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, se
             command=records["command"][:steps, 0],
             steer=records["steer"][:steps, 0],
             head_names=np.asarray(commands_lib.HEAD_NAMES),
-        )
-        drive = {key: values[:steps, 0] for key, values in records.items() if values is not None}
-        recorded.append(
-            viewer.Episode(
-                name=name,
-                frames=drive["frame"],
-                attention=drive.get("attention"),
-                command=drive["command"],
-                steer=drive["steer"],
-                expert_steer=drive["expert_steer"],
-                result=results[episode],
-            )
         )
     title = f"Recorded episodes ({spec.variant})"
     viewer.write_viewer(out_dir, recorded, spec.boxes_image, spec.image_hw, title)

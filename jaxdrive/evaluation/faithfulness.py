@@ -153,7 +153,7 @@ def _auc(curve):
     return 0.5 * (curve[:, 1:] + curve[:, :-1]).mean(axis=1)
 
 
-def _mean_ci(x):
+def mean_ci(x):
     """{mean, ci95} of x [M] (1.96 standard errors; frames of one drive are not independent)."""
     x = np.asarray(x, np.float64)
     x = x[np.isfinite(x)]
@@ -195,14 +195,14 @@ def causal_summary(alpha, effect, rng):
     rows = np.arange(len(alpha))
     top_effect, random_effect = effect[rows, top], effect.mean(-1)
     return {
-        "spearman": _mean_ci(rho),
+        "spearman": mean_ci(rho),
         "spearman_undefined_fraction": float(np.isnan(rho).mean()),
         "top_attended_is_most_causal": float((top == argmax_random_ties(effect, rng)).mean()),
         "chance": 1.0 / alpha.shape[-1],
-        "effect_top_attended": _mean_ci(top_effect),
-        "effect_random_box": _mean_ci(random_effect),
-        "effect_top_minus_random": _mean_ci(top_effect - random_effect),
-        "effect_most_causal": _mean_ci(effect.max(-1)),
+        "effect_top_attended": mean_ci(top_effect),
+        "effect_random_box": mean_ci(random_effect),
+        "effect_top_minus_random": mean_ci(top_effect - random_effect),
+        "effect_most_causal": mean_ci(effect.max(-1)),
     }
 
 
@@ -247,7 +247,7 @@ def summarise(results, expert_steer, commands, seed=0):
             "frames": int(len(alpha)),
             # A head that attends the same box in every frame explains nothing about the scene.
             "most_attended_box": {"box": int(top.argmax()), "share_of_frames": float(top.max() / len(alpha))},
-            "entropy_nats": _mean_ci(-(alpha * np.log(np.maximum(alpha, 1e-30))).sum(-1)),
+            "entropy_nats": mean_ci(-(alpha * np.log(np.maximum(alpha, 1e-30))).sum(-1)),
             "causal": {
                 v: causal_summary(alpha, _select(results[f"effect_{v}"], group, own), rng)
                 for v in ("attention", "feature")
@@ -268,11 +268,11 @@ def summarise(results, expert_steer, commands, seed=0):
                 if key.startswith("mean_"):
                     mean_curves.setdefault(group, {}).setdefault(key[5:], {})[name] = value.tolist()
                 elif key.startswith("keep_top_k"):
-                    entry[key] = {str(k): _mean_ci(v) for k, v in value.items()}
+                    entry[key] = {str(k): mean_ci(v) for k, v in value.items()}
                 else:
-                    entry[key] = _mean_ci(value)
+                    entry[key] = mean_ci(value)
                     if name != "random":
-                        entry[f"{key}_minus_random"] = _mean_ci(value - per_order["random"][key])
+                        entry[f"{key}_minus_random"] = mean_ci(value - per_order["random"][key])
             g["orders"][name] = entry
         summary[group] = g
     return summary, mean_curves

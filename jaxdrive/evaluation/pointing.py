@@ -223,7 +223,7 @@ def summarise(scores, hits, valid, commands, seed=0):
         out[target] = {
             "frames": {g: int(m.sum()) for g, m in groups.items()},
             "methods": {
-                m: {g: faithfulness._mean_ci(x[mask]) for g, mask in groups.items()}
+                m: {g: faithfulness.mean_ci(x[mask]) for g, mask in groups.items()}
                 for m, x in per_frame.items()
             },
         }
