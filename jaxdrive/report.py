@@ -31,6 +31,7 @@ from jaxdrive.evaluation import metrics, stats, suites  # noqa: E402
 from jaxdrive.evaluation import paper_results as paper  # noqa: E402
 
 SEED_SUFFIX = re.compile(r"_s(\d+)$")
+TABLE4_VARIANTS = ("attention", "all", "no_attention")
 FIXED_SUITES = tuple(name for name in suites.SUITES if name != suites.RANDOM)
 
 
@@ -120,24 +121,23 @@ def random_rows():
 def table(variants, ids, rows):
     """Estimates per variant and row, and paired differences against the first variant.
 
-    rows: [(key, label columns, membership of an episode id)].
+    rows: [(key, label columns, membership of an episode id)]. Every variant is
+    measured on the same episodes: those of `ids` that every run of every variant
+    drove, so that cells and averages compare like with like.
     Returns {"rows": [(key, label columns)], "cells": {variant: {key or "average": Estimate}},
-    "differences": {variant: {...}}, "episodes": {variant: n common}}.
+    "differences": {variant: {...}}, "episodes": episodes per seed}.
     """
-    out = {"rows": [(k, label) for k, label, _ in rows], "cells": {}, "differences": {}, "episodes": {}}
+    out = {"rows": [(k, label) for k, label, _ in rows], "cells": {}, "differences": {}}
+    common = _common([r for runs in variants.values() for r in runs], ids)
+    out["episodes"] = len(common)
+    if not common:
+        return out
     names = list(variants)
-    reference = names[0] if names else None
+    matrices = {name: _matrix(variants[name], common) for name in names}
     for name in names:
-        runs = variants[name]
-        common = _common(runs, ids)
-        out["episodes"][name] = len(common)
-        out["cells"][name] = _estimates(_matrix(runs, common), common, rows) if common else {}
-        if name != reference:
-            both = _common(runs + variants[reference], ids)
-            if both:
-                out["differences"][name] = _differences(
-                    _matrix(runs, both), _matrix(variants[reference], both), both, rows
-                )
+        out["cells"][name] = _estimates(matrices[name], common, rows)
+        if name != names[0]:
+            out["differences"][name] = _differences(matrices[name], matrices[names[0]], common, rows)
     return out
 
 
@@ -199,13 +199,10 @@ def _markdown_table(result, kind, title):
     if not names:
         return lines + ["No episodes yet.", ""]
     lines += [
-        "Success % (mean over seeds) [95% interval]; episodes per seed in brackets in the header.",
+        f"Success % (mean over seeds) [95% interval], on the {result['episodes']} episodes that every "
+        "run of these variants drove.",
         "",
-        "| "
-        + " | ".join(header)
-        + " | "
-        + " | ".join(f"{n} ({result['episodes'][n]})" for n in names)
-        + " |",
+        "| " + " | ".join(header) + " | " + " | ".join(names) + " |",
         "|" + " --- |" * (len(header) + len(names)),
     ]
     for key, label in result["rows"] + [("average", average)]:
@@ -438,9 +435,11 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
     else:
         table4_ids = suites.episode_ids(suites.get_suite("corl2017"))
         ablation_ids = suites.episode_ids(suites.get_suite("ablation"))
+        # Table 4 compares attention with no attention; the box ablations are Table 3's.
+        table4_variants = {k: v for k, v in variants.items() if k in TABLE4_VARIANTS} or variants
         tables = {
             "table4": (
-                table(variants, table4_ids, table4_rows()),
+                table(table4_variants, table4_ids, table4_rows()),
                 "table4",
                 "Success by task and condition (paper Table 4 layout, corl2017 suite)",
             ),  # fmt: skip
@@ -457,12 +456,8 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
             continue
         full = {"table4": 1200, "ablation": 300}.get(name)
         lines += _markdown_table(result, kind, title)
-        partial = [v for v, n in result["episodes"].items() if full and n < full]
-        if partial:
-            lines += [
-                f"Partial: {', '.join(partial)} drove fewer than the suite's {full} episodes so far.",
-                "",
-            ]
+        if full and result["episodes"] < full:
+            lines += [f"Partial: {result['episodes']} of the suite's {full} episodes so far.", ""]
         if _success_bars(result, out / f"success_{name}.png", title):
             lines += [f"![success {name}](success_{name}.png)", ""]
         payload["tables"][name] = _json_table(result)
