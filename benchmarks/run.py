@@ -16,7 +16,6 @@ import importlib
 import importlib.util
 import json
 import os
-import platform
 import re
 import time
 import traceback
@@ -48,25 +47,17 @@ def _have_torch():
     return importlib.util.find_spec("torch") is not None
 
 
-def _cpu_name():
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _device_info():
     import jax
+
+    from jaxdrive.models import conv
 
     d = jax.devices()[0]
     return {
         "backend": jax.default_backend(),
         "device_kind": d.device_kind,
         "device_count": jax.device_count(),
-        "cpu": _cpu_name(),
+        "cpu": conv.cpu_name(),
         "cpu_count": os.cpu_count(),
         "jax": jax.__version__,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),

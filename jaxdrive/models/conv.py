@@ -284,7 +284,8 @@ def cache_path():
     return Path(env) if env else Path.home() / ".cache" / "jaxdrive" / "conv_algorithms.json"
 
 
-def _cpu_name():
+def cpu_name():
+    """The CPU's model name (/proc/cpuinfo), else what `platform` knows."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -296,7 +297,7 @@ def _cpu_name():
 
 def cache_key(shape, dtype, batch=AUTO_BATCH):
     """The cache entry's name: backend (device, CPU, core count, JAX version), dtype, shape."""
-    device = f"{jax.default_backend()}:{jax.devices()[0].device_kind}:{_cpu_name()}"
+    device = f"{jax.default_backend()}:{jax.devices()[0].device_kind}:{cpu_name()}"
     machine = f"{device}:{os.cpu_count()}cpu:jax{jax.__version__}"
     (h, w), c, k, s, o, dx = shape
     return f"{machine}|{jnp.dtype(dtype).name}|x{batch}x{h}x{w}x{c}|k{k}s{s}o{o}|{'dx,dw' if dx else 'dw'}"
