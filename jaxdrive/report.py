@@ -353,23 +353,28 @@ def _faithfulness(run, suite):
 
 
 def _faithfulness_lines(runs, suite):
-    """One row per run with attention: is it faithful, and does it point where the simulator says?"""
+    """One row per run: is its attention faithful, and do its explanations point where the simulator says?
+
+    Runs without attention have the pointing game of the saliency baselines only.
+    """
     rows = []
     for run in runs:
         report = _faithfulness(run, suite)
         if report is None:
             continue
-        own = report["groups"]["own"]
-
         def ci(entry, digits=3):
             return f"{entry['mean']:.{digits}f} ± {entry['ci95']:.{digits}f}"
 
-        cells = [run.name, str(own["frames"]), ci(own["entropy_nats"], 2),
-                 ci(own["causal"]["attention"]["spearman"], 2),
-                 f"{own['causal']['attention']['top_attended_is_most_causal']:.2f}"]  # fmt: skip
-        for order in FAITHFUL_ORDERS:
-            entry = own["orders"].get(order, {}).get("deletion_auc_delta_minus_random")
-            cells.append("-" if entry is None else ci(entry))
+        own = report.get("groups", {}).get("own")  # none without attention: no boxes to remove
+        if own is None:
+            cells = [run.name, "-", "-", "-", "-"] + ["-"] * len(FAITHFUL_ORDERS)
+        else:
+            cells = [run.name, str(own["frames"]), ci(own["entropy_nats"], 2),
+                     ci(own["causal"]["attention"]["spearman"], 2),
+                     f"{own['causal']['attention']['top_attended_is_most_causal']:.2f}"]  # fmt: skip
+            for order in FAITHFUL_ORDERS:
+                entry = own["orders"].get(order, {}).get("deletion_auc_delta_minus_random")
+                cells.append("-" if entry is None else ci(entry))
         game = report.get("pointing_game", {}).get("targets", {}).get("road_ahead", {}).get("methods", {})
         for method in (*FAITHFUL_ORDERS, "random"):
             entry = game.get(method, {}).get("all")
@@ -383,7 +388,8 @@ def _faithfulness_lines(runs, suite):
     return [
         "## Faithfulness of the explanations",
         "",
-        "Per run with attention, on validation frames under their own command (`make explain-eval`): "
+        "Per run, on validation frames under their own command (`make explain-eval`; a run without "
+        "attention has the baselines' pointing game only): "
         "the attention's entropy, the rank correlation of the attention with the causal effect of "
         "zeroing each box's weight, how often the top-attended box is the most causal one, the "
         "deletion-curve area of |delta steer| above a random order (higher: the order finds what "

@@ -132,3 +132,17 @@ def test_pointing_game_end_to_end(smoke_config):
         assert t["frames"]["all"] == sum(t["frames"][g] for g in commands_lib.HEAD_NAMES)
     text = "\n".join(faithfulness_report.pointing_markdown(game))
     assert "### road_ahead" in text and "| attention |" in text and "| random |" in text
+
+
+def test_a_model_without_attention_plays_with_its_saliency_baselines(smoke_config, tmp_path):
+    config = smoke_config.copy_and_resolve_references()
+    config.model.variant = "no_attention"
+    apply_fn, params = models.create(config, jax.random.PRNGKey(0))
+    game = pointing.pointing_game(apply_fn, params, num_frames=4)
+    assert game["methods"] == [m for m in pointing.METHODS if m != "attention"]
+    for t in game["targets"].values():
+        assert "attention" not in t["methods"] and "grad_cam" in t["methods"] and "random" in t["methods"]
+    report = faithfulness_report.write_pointing_only(tmp_path, game)
+    assert report["variant"] == "no_attention"
+    text = (tmp_path / "faithfulness.md").read_text()
+    assert "| grad_cam |" in text and "| attention |" not in text

@@ -55,7 +55,7 @@ def evaluate(
 
     if offline:
         offline_metrics(config, apply_fn, params, out_dir, workdir)
-    if faithfulness_frames and spec.variant != "no_attention":
+    if faithfulness_frames:  # without attention: the saliency baselines' pointing game only
         faithfulness_report(config, apply_fn, params, workdir, faithfulness_frames, out_dir)
 
     seed = int(seed) if suite == "random" else 0

@@ -319,12 +319,14 @@ def evaluate_workdir(
 
     pointing_frames: frames of the pointing game (default pointing.FRAMES; 0 skips it).
     """
-    from jaxdrive.evaluation import pointing
+    from jaxdrive.evaluation import faithfulness_report, pointing
 
-    frames, steer, commands = validation_frames(config, workdir, frames)
     pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
     game = pointing.pointing_game(apply_fn, params, pointing_frames, seed) if pointing_frames > 0 else None
     out_dir = Path(out_dir or Path(workdir) / "eval" / "explanations")
+    if apply_fn.spec.variant == "no_attention":  # no boxes to remove: the baselines' pointing game only
+        return {**faithfulness_report.write_pointing_only(out_dir, game), "out_dir": str(out_dir)}
+    frames, steer, commands = validation_frames(config, workdir, frames)
     report = evaluate_faithfulness(
         apply_fn, params, frames, steer, commands, out_dir, seed=seed, pointing_game=game
     )
@@ -346,7 +348,11 @@ def main(argv):
     report = evaluate_workdir(
         config, apply_fn, params, f.workdir, f.frames, f.out, f.seed, pointing_frames=f.pointing_frames
     )
-    print(f"step {step}: {report['frames']} frames in {report['seconds']:.0f} s; wrote {report['out_dir']}")
+    if "frames" in report:
+        seconds = report["seconds"]
+        print(f"step {step}: {report['frames']} frames in {seconds:.0f} s; wrote {report['out_dir']}")
+    else:  # a model without attention: the baselines' pointing game only
+        print(f"step {step}: pointing game of the saliency baselines; wrote {report['out_dir']}")
 
 
 if __name__ == "__main__":

@@ -113,6 +113,24 @@ def markdown(report):
     return "\n".join(lines)
 
 
+def write_pointing_only(out_dir, game):
+    """faithfulness.{json,md} of a model without attention: the saliency baselines' pointing game."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = {"variant": "no_attention", "pointing_game": game}
+    lines = [
+        "# Explanations of a model without attention",
+        "",
+        "No attention, so no box-level causal effects or deletion curves; the saliency baselines, "
+        "pooled into the same 48 boxes as the attention models', play the pointing game.",
+        "",
+    ]
+    lines += pointing_markdown(game) if game is not None else ["Pointing game skipped (0 frames)."]
+    (out_dir / "faithfulness.json").write_text(json.dumps(report, indent=1))
+    (out_dir / "faithfulness.md").write_text("\n".join(lines) + "\n")
+    return report
+
+
 def pointing_markdown(game):
     """The pointing game's section: per target, a table method x command of hit rates."""
     r = game["rules"]

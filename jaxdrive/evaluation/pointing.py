@@ -182,18 +182,21 @@ def _scores_fn(spec):
     def run(params, frames):
         images = preprocess.frames_to_images(frames, spec.image_hw)
         commands = jnp.full(frames.shape[:1], commands_lib.HEAD_TO_COMMAND[0], jnp.int32)
-        alpha = driving_model.apply(spec, params, images, commands)["attention_all"]
-        return {"attention": alpha, **faithfulness.saliency_box_scores(spec, params, images, means)}
+        scores = faithfulness.saliency_box_scores(spec, params, images, means)
+        if spec.variant != "no_attention":
+            scores["attention"] = driving_model.apply(spec, params, images, commands)["attention_all"]
+        return scores
 
     return jax.jit(run)
 
 
 def box_scores(apply_fn, params, frames, chunk=32):
-    """Every head's box scores per method but random: {method: [N, heads, R]} for uint8 frames."""
-    spec = apply_fn.spec
-    if spec.variant == "no_attention":
-        raise ValueError("the 'no_attention' variant has no attention to test")
-    fn = _scores_fn(spec)
+    """Every head's box scores per method but random: {method: [N, heads, R]} for uint8 frames.
+
+    A model without attention has the saliency baselines only (pooled into the
+    same boxes), so attention and no-attention models compare on them.
+    """
+    fn = _scores_fn(apply_fn.spec)
     parts = []
     for start in range(0, len(frames), chunk):
         rows = np.asarray(frames[start : start + chunk])
@@ -259,7 +262,7 @@ def pointing_game(apply_fn, params, num_frames=FRAMES, seed=0):
             "agent_target_share": AGENT_TARGET_SHARE,
             "agent_box_share": AGENT_BOX_SHARE,
         },
-        "methods": list(METHODS),
+        "methods": [m for m in METHODS if m in scores or m == "random"],
         "targets": summarise(scores, hits, valid, data["command"], seed=seed),
         "seconds": float(time.perf_counter() - start),
         "drive_seconds": float(drive_seconds),
