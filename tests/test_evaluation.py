@@ -182,6 +182,9 @@ def test_make_eval_on_the_smoke_checkpoint_writes_all_results(tmp_path):
         "offline.json",
         "explanations/figure5.png",
         "explanations/figure5.npz",
+        "explanations/index.html",
+        "explanations/faithfulness.json",
+        "explanations/closed_loop/faithfulness.json",
     ):
         assert (out / name).exists(), name
     results = json.loads((out / "results.json").read_text())

@@ -24,7 +24,8 @@ on the route.
 
   python -m jaxdrive.evaluation.faithfulness --workdir=DIR [--frames=512] [--pointing_frames=300]
 
-writes DIR/eval/explanations/faithfulness.{json,md} and PNG plots.
+writes DIR/eval/explanations/faithfulness.{json,md} and PNG plots, and the same
+analysis on frames of the expert's closed-loop drives in explanations/closed_loop/.
 """
 
 import time
@@ -42,6 +43,7 @@ from jaxdrive.models import driving_model, preprocess
 ORDERS = ("attention", "inverse", "random", *saliency.BASELINES, "causal")
 KEEP_TOP_K = (1, 2, 4, 8, 16)
 GROUPS = (*commands_lib.HEAD_NAMES, "own")
+CLOSED_LOOP_SOURCE = "closed-loop (the expert's drives; its steer is the label)"
 
 
 def without_box(alpha):
@@ -279,11 +281,13 @@ def summarise(results, expert_steer, commands, seed=0):
 
 
 def evaluate_faithfulness(
-    apply_fn, params, frames, expert_steer, commands, out_dir, seed=0, chunk=32, pointing_game=None
-):
+    apply_fn, params, frames, expert_steer, commands, out_dir, seed=0, chunk=32, pointing_game=None,
+    source="validation",
+):  # fmt: skip
     """Runs everything on the frames and writes faithfulness.{json,md} and the PNGs; returns the JSON dict.
 
     pointing_game: `pointing.pointing_game`'s result, written beside, if given.
+    source: where the frames come from, for the report's text.
     """
     from jaxdrive.evaluation import faithfulness_report
 
@@ -292,8 +296,9 @@ def evaluate_faithfulness(
     summary, mean_curves = summarise(results, expert_steer, commands, seed=seed)
     seconds = time.perf_counter() - start
     return faithfulness_report.write(
-        out_dir, apply_fn.spec, frames, results, summary, mean_curves, commands, seconds, pointing_game
-    )
+        out_dir, apply_fn.spec, frames, results, summary, mean_curves, commands, seconds, pointing_game,
+        source,
+    )  # fmt: skip
 
 
 def validation_frames(config, workdir, count):
@@ -317,12 +322,16 @@ def evaluate_workdir(
 ):
     """The report on `frames` validation frames, written to out_dir (default WORKDIR/eval/explanations).
 
-    pointing_frames: frames of the pointing game (default pointing.FRAMES; 0 skips it).
+    pointing_frames: frames of the expert's closed-loop drives (default
+    pointing.FRAMES; 0 skips them) for the pointing game, and for the same
+    causal and deletion analysis as the validation frames, written to
+    out_dir/closed_loop/.
     """
     from jaxdrive.evaluation import faithfulness_report, pointing
 
     pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
-    game = pointing.pointing_game(apply_fn, params, pointing_frames, seed) if pointing_frames > 0 else None
+    drives = pointing.game_frames(pointing_frames, seed) if pointing_frames > 0 else None
+    game = pointing.pointing_game(apply_fn, params, seed=seed, frames=drives) if drives else None
     out_dir = Path(out_dir or Path(workdir) / "eval" / "explanations")
     if apply_fn.spec.variant == "no_attention":  # no boxes to remove: the baselines' pointing game only
         return {**faithfulness_report.write_pointing_only(out_dir, game), "out_dir": str(out_dir)}
@@ -330,6 +339,12 @@ def evaluate_workdir(
     report = evaluate_faithfulness(
         apply_fn, params, frames, steer, commands, out_dir, seed=seed, pointing_game=game
     )
+    if drives is not None:
+        data, _ = drives
+        evaluate_faithfulness(
+            apply_fn, params, data["frame"], data["expert_steer"], data["command"],
+            out_dir / "closed_loop", seed=seed, source=CLOSED_LOOP_SOURCE,
+        )  # fmt: skip
     return {**report, "out_dir": str(out_dir)}
 
 

@@ -28,7 +28,8 @@ def markdown(report):
     lines = [
         "# Faithfulness of the attention",
         "",
-        f"{report['frames']} validation frames, {report['seconds']:.0f} s. Every head is applied to every "
+        f"{report['frames']} {report.get('source', 'validation')} frames, {report['seconds']:.0f} s. "
+        "Every head is applied to every "
         "frame (columns follow/left/right/straight); `own` is each frame's dataset command. "
         "± is 1.96 standard errors over frames (frames of one drive are correlated, so these are "
         "optimistic).",
@@ -235,7 +236,10 @@ def examples(frames, results, own_heads, boxes_image, image_hw, count=6):
     return canvas
 
 
-def write(out_dir, spec, frames, results, summary, mean_curves, commands, seconds, pointing_game=None):
+def write(
+    out_dir, spec, frames, results, summary, mean_curves, commands, seconds, pointing_game=None,
+    source="validation",
+):  # fmt: skip
     """Writes faithfulness.json, faithfulness.md and the three PNGs into out_dir; returns the JSON dict.
 
     pointing_game: `pointing.pointing_game`'s result, the JSON's "pointing_game" section, if given.
@@ -250,6 +254,7 @@ def write(out_dir, spec, frames, results, summary, mean_curves, commands, second
     entropy = -(alpha * np.log(np.maximum(alpha, 1e-30))).sum(-1).mean(0)
     report = {
         "frames": int(len(frames)),
+        "source": source,
         "seconds": float(seconds),
         "orders": list(faithfulness.ORDERS),
         "groups": summary,

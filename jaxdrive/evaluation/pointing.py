@@ -104,6 +104,7 @@ def _sample(state):
         "classes": classes[0],
         "agent_classes": classes[1],
         "command": state.command,
+        "expert_steer": expert.policy(state)[0],
         "done": state.done,
     }
 
@@ -134,8 +135,8 @@ def expert_frames(ids, samples, every=EVERY, seed=0):
 
     Returns a dict of NumPy arrays: frame uint8 [N, 88, 200, 3]; classes and
     agent_classes uint8 [N, 88, 200] (render.CLASSES; agent_classes with the
-    route agent as the only road user); command int32 [N]. Frames of finished
-    episodes are dropped.
+    route agent as the only road user); command int32 [N]; expert_steer float32 [N]
+    (the expert's steer in that state, the label). Frames of finished episodes are dropped.
     """
     scenarios = jax.tree.map(jnp.asarray, sim_scenarios.stack([suites.episode_scenario(e) for e in ids]))
     keys = jax.random.split(jax.random.key(seed), len(ids))
@@ -233,12 +234,20 @@ def summarise(scores, hits, valid, commands, seed=0):
     return out
 
 
-def pointing_game(apply_fn, params, num_frames=FRAMES, seed=0):
-    """The pointing game on about num_frames expert frames: the JSON dict of faithfulness.json."""
-    start = time.perf_counter()
+def game_frames(num_frames=FRAMES, seed=0):
+    """About num_frames frames of the expert's closed-loop drives (`expert_frames`), with their episodes."""
     ids = episodes(min(num_frames, 2 * len(suites.WEATHERS)))
     data = expert_frames(ids, math.ceil(num_frames / len(ids)), seed=seed)
-    data = {k: v[:num_frames] for k, v in data.items()}
+    return {k: v[:num_frames] for k, v in data.items()}, ids
+
+
+def pointing_game(apply_fn, params, num_frames=FRAMES, seed=0, frames=None):
+    """The pointing game on about num_frames expert frames: the JSON dict of faithfulness.json.
+
+    frames: `game_frames`'s result, when the caller drove them already.
+    """
+    start = time.perf_counter()
+    data, ids = frames if frames is not None else game_frames(num_frames, seed)
     drive_seconds = time.perf_counter() - start
     scores = box_scores(apply_fn, params, data["frame"])
     cover = frame_boxes(apply_fn.spec)
