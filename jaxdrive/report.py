@@ -10,8 +10,9 @@ once), or in `random` when that is the suite reported. Every cell is the mean
 over seeds with a 95% bootstrap interval (`evaluation/stats.py`); each variant
 is compared with the sweep's first, paired by episode, on the episodes both
 drove. Writes ROOT/<sweep>/report/report.md beside results.json (every
-number of the tables), success.png (success by condition, with intervals),
-curves.png (training and validation loss) and one attention figure per run.
+number of the tables), success_<table>.png (success by condition, with
+intervals), curves.png (training and validation loss) and one attention
+figure per run.
 """
 
 import dataclasses
@@ -39,12 +40,16 @@ FIXED_SUITES = tuple(name for name in suites.SUITES if name != suites.RANDOM)
 class Run:
     name: str
     variant: str
-    record: dict
+    workdir: Path
+    record: dict  # run.json
+    results: dict  # suite folder name -> its results.json
     episodes: dict  # episode id -> result
 
-    @property
-    def workdir(self):
-        return Path(self.record["_dir"])
+    def eval_file(self, suite, relative):
+        """eval/<suite>/<relative> of the run, else the first other suite's, else None."""
+        candidates = [self.workdir / "eval" / suite / relative]
+        candidates += sorted(self.workdir.glob(f"eval/*/{relative}"))
+        return next((p for p in candidates if p.exists()), None)
 
 
 def variant_of(run_name):
@@ -55,17 +60,16 @@ def load_runs(sweep_dir, suite):
     """Runs of the sweep with closed-loop episodes at their trained step, in the sweep's order."""
     runs = []
     for record_path in Path(sweep_dir).glob("*/run.json"):
+        workdir = record_path.parent
         record = json.loads(record_path.read_text())
-        record["_dir"] = str(record_path.parent)
         names = [suite] if suite == suites.RANDOM else FIXED_SUITES
-        driven = metrics.driven_episodes(record_path.parent, record.get("trained_step"), names)
-        if driven and suite == suites.RANDOM:  # other seeds' routes are other episodes
-            saved = json.loads((record_path.parent / "eval" / suite / "results.json").read_text())
-            record["_random_seed"] = saved.get("seed")
+        driven = metrics.driven_episodes(workdir, record.get("trained_step"), names)
         if driven:
+            results = {p.parent.name: json.loads(p.read_text()) for p in workdir.glob("eval/*/results.json")}
             episodes = {metrics.episode_id(e): e for e in driven}
-            runs.append(Run(record["name"], variant_of(record["name"]), record, episodes))
-    return sorted(runs, key=lambda r: _sweep_order(sweep_dir).get(r.name, (1, r.name)))
+            runs.append(Run(record["name"], variant_of(record["name"]), workdir, record, results, episodes))
+    order = _sweep_order(sweep_dir)
+    return sorted(runs, key=lambda r: order.get(r.name, (1, r.name)))
 
 
 def _sweep_order(sweep_dir):
@@ -135,9 +139,10 @@ def table(variants, ids, rows):
     names = list(variants)
     matrices = {name: _matrix(variants[name], common) for name in names}
     for name in names:
-        out["cells"][name] = _estimates(matrices[name], common, rows)
+        out["cells"][name] = _per_row(stats.success_interval, [matrices[name]], common, rows)
         if name != names[0]:
-            out["differences"][name] = _differences(matrices[name], matrices[names[0]], common, rows)
+            pair = [matrices[name], matrices[names[0]]]
+            out["differences"][name] = _per_row(stats.paired_difference, pair, common, rows)
     return out
 
 
@@ -149,27 +154,19 @@ def _labels(ids, rows):
     return labels
 
 
-def _estimates(matrix, ids, rows):
+def _per_row(estimate, matrices, ids, rows):
+    """{row key: estimate(*columns)} for the rows that hold episodes, and "average" over them.
+
+    matrices: [seeds, episodes] success matrices over `ids`; estimate(*matrices, cells=None).
+    """
     labels = _labels(ids, rows)
     cells = {}
     for r, (key, _, _) in enumerate(rows):
         if (labels == r).any():
-            cells[key] = stats.success_interval(matrix[:, labels == r])
+            cells[key] = estimate(*(m[:, labels == r] for m in matrices))
     keep = labels >= 0
     if keep.any():
-        cells["average"] = stats.success_interval(matrix[:, keep], labels[keep])
-    return cells
-
-
-def _differences(a, b, ids, rows):
-    labels = _labels(ids, rows)
-    cells = {}
-    for r, (key, _, _) in enumerate(rows):
-        if (labels == r).any():
-            cells[key] = stats.paired_difference(a[:, labels == r], b[:, labels == r])
-    keep = labels >= 0
-    if keep.any():
-        cells["average"] = stats.paired_difference(a[:, keep], b[:, keep], labels[keep])
+        cells["average"] = estimate(*(m[:, keep] for m in matrices), cells=labels[keep])
     return cells
 
 
@@ -312,17 +309,11 @@ def _curves(runs, path):
     plt.close(fig)
 
 
-def _attention_figure(run, suite):
-    candidates = [run.workdir / "eval" / suite / "explanations" / "figure5.png"]
-    candidates += sorted(run.workdir.glob("eval/*/explanations/figure5.png"))
-    return next((p for p in candidates if p.exists()), None)
-
-
 def _hours(run):
     train = run.record.get("train_wall_s")
     evaluate = 0.0
-    for path in run.workdir.glob("eval/*/results.json"):
-        timing = json.loads(path.read_text()).get("timing") or {}
+    for results in run.results.values():
+        timing = results.get("timing") or {}
         evaluate += timing.get("wall_s_all_parts", timing.get("wall_s", 0.0))
     return (None if train is None else train / 3600), evaluate / 3600
 
@@ -344,12 +335,8 @@ def _json_table(result):
 FAITHFUL_ORDERS = ("attention", "gradient", "grad_cam", "visual_backprop")
 
 
-def _faithfulness(run, suite):
-    """The run's faithfulness.json (`make explain-eval`, or `make eval` with --faithfulness), or None."""
-    candidates = [run.workdir / "eval" / suite / "explanations" / "faithfulness.json"]
-    candidates += sorted(run.workdir.glob("eval/*/explanations/faithfulness.json"))
-    path = next((p for p in candidates if p.exists()), None)
-    return None if path is None else json.loads(path.read_text())
+def _ci(entry, digits=3):
+    return f"{entry['mean']:.{digits}f} ± {entry['ci95']:.{digits}f}"
 
 
 def _faithfulness_lines(runs, suite):
@@ -359,22 +346,21 @@ def _faithfulness_lines(runs, suite):
     """
     rows = []
     for run in runs:
-        report = _faithfulness(run, suite)
-        if report is None:
+        # faithfulness.json: `make explain-eval`, or `make eval` with --faithfulness.
+        path = run.eval_file(suite, "explanations/faithfulness.json")
+        if path is None:
             continue
-        def ci(entry, digits=3):
-            return f"{entry['mean']:.{digits}f} ± {entry['ci95']:.{digits}f}"
-
+        report = json.loads(path.read_text())
         own = report.get("groups", {}).get("own")  # none without attention: no boxes to remove
         if own is None:
             cells = [run.name, "-", "-", "-", "-"] + ["-"] * len(FAITHFUL_ORDERS)
         else:
-            cells = [run.name, str(own["frames"]), ci(own["entropy_nats"], 2),
-                     ci(own["causal"]["attention"]["spearman"], 2),
+            cells = [run.name, str(own["frames"]), _ci(own["entropy_nats"], 2),
+                     _ci(own["causal"]["attention"]["spearman"], 2),
                      f"{own['causal']['attention']['top_attended_is_most_causal']:.2f}"]  # fmt: skip
             for order in FAITHFUL_ORDERS:
                 entry = own["orders"].get(order, {}).get("deletion_auc_delta_minus_random")
-                cells.append("-" if entry is None else ci(entry))
+                cells.append("-" if entry is None else _ci(entry))
         game = report.get("pointing_game", {}).get("targets", {}).get("road_ahead", {}).get("methods", {})
         for method in (*FAITHFUL_ORDERS, "random"):
             entry = game.get(method, {}).get("all")
@@ -426,7 +412,7 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
     ]
     for run in runs:
         train_h, eval_h = _hours(run)
-        devices = {json.loads(p.read_text()).get("device") for p in run.workdir.glob("eval/*/results.json")}
+        devices = {results.get("device") for results in run.results.values()}
         lines.append(
             f"| {run.name} | {run.record['experiment']} | {run.record.get('trained_step')} | {run.variant} | "
             f"{len(run.episodes)} | {'-' if train_h is None else f'{train_h:.2f}'} | {eval_h:.2f} | "
@@ -435,7 +421,7 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
     lines.append("")
 
     if suite == suites.RANDOM:
-        seeds = {r.name: r.record.get("_random_seed") for r in runs}
+        seeds = {r.name: r.results[suite].get("seed") for r in runs}  # other seeds: other routes
         ids = sorted({i for r in runs for i in r.episodes})
         tables = {"random": (table(variants, ids, random_rows()), "random", f"Random routes (seeds {seeds})")}
     else:
@@ -474,7 +460,7 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
     lines += ["## Training curves", "", "![curves](curves.png)", "",
               "## Attention (paper Figure 5 style: follow, left, right, straight)", ""]  # fmt: skip
     for run in runs:
-        figure = _attention_figure(run, suite)
+        figure = run.eval_file(suite, "explanations/figure5.png")
         if figure is not None:
             shutil.copyfile(figure, out / f"attention_{run.name}.png")
             lines += [f"### {run.name}", "", f"![attention {run.name}](attention_{run.name}.png)", ""]

@@ -65,14 +65,15 @@ def evaluate(
     # Results of another checkpoint (or of other random routes) are not merged.
     same = saved.get("step") == step and saved.get("seed", 0) == seed
     previous = saved.get("episodes", []) if same else []
-    wanted = set(suites.episode_ids(groups))
-    if suite != "random" and not out_dir_given:
+    ids = suites.episode_ids(groups)
+    wanted = set(ids)
+    if suite != suites.RANDOM and not out_dir_given:
         # An episode is driven once: the fixed suites share episodes (ablation is a
         # part of corl2017), and the same checkpoint drives a shared one the same way.
         borrowed = [e for e in shared_episodes(workdir, step, suite) if metrics.episode_id(e) in wanted]
         previous = metrics.merge_episodes(borrowed, previous)
     done = {metrics.episode_id(e) for e in previous}
-    todo = [i for i in suites.episode_ids(groups) if i not in done]
+    todo = [i for i in ids if i not in done]
     policy = closed_loop.model_policy(apply_fn.raw, spec.image_hw)
     extra = {
         "step": step,
@@ -228,7 +229,7 @@ def example_episodes(episodes, per_outcome=1):
         key = (e["task"], outcome)
         if count.get(key, 0) < per_outcome:
             count[key] = count.get(key, 0) + 1
-            picked.append((outcome, (e["task"], e["town"], e["weather"], e["index"])))
+            picked.append((outcome, metrics.episode_id(e)))
     return sorted(picked, key=lambda p: (p[1][0], p[0]))
 
 
@@ -256,7 +257,7 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, se
         explain.write_explanations(
             models.make_apply_fn(spec), params, records["frame"][t_idx, 0], out_dir, "figure5"
         )
-    results = {(e["task"], e["town"], e["weather"], e["index"]): e for e in episodes}
+    results = {metrics.episode_id(e): e for e in episodes}
     recorded = []
     for outcome, episode in examples:
         ids, records = _record(policy, params, [episode], seed)
