@@ -146,3 +146,5 @@ def test_a_model_without_attention_plays_with_its_saliency_baselines(smoke_confi
     assert report["variant"] == "no_attention"
     text = (tmp_path / "faithfulness.md").read_text()
     assert "| grad_cam |" in text and "| attention |" not in text
+    skipped = faithfulness_report.write_pointing_only(tmp_path / "skipped", None)  # --pointing_frames=0
+    assert "pointing_game" not in skipped and (tmp_path / "skipped" / "faithfulness.md").exists()

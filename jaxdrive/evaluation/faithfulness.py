@@ -137,14 +137,19 @@ def run_frames(apply_fn, params, frames, seed=0, chunk=32):
     rng = np.random.default_rng(seed)
     shape = (len(frames), commands_lib.NUM_HEADS, spec.num_regions)
     random_scores, tie_noise = rng.random(shape, np.float32), rng.random(shape, np.float32)
+    return in_chunks(fn, params, (frames, random_scores, tie_noise), chunk)
+
+
+def in_chunks(fn, params, arrays, chunk):
+    """fn(params, *rows) over `chunk` rows of the arrays at a time -> its dict, concatenated.
+
+    The last chunk is zero-padded to `chunk` rows (one compiled shape) and trimmed after.
+    """
     parts = []
-    for start in range(0, len(frames), chunk):
+    for start in range(0, len(arrays[0]), chunk):
         rows = slice(start, start + chunk)
-        take = len(frames[rows])
-        args = [
-            np.pad(np.asarray(x[rows]), [(0, chunk - take)] + [(0, 0)] * (x.ndim - 1))
-            for x in (frames, random_scores, tie_noise)
-        ]
+        take = len(arrays[0][rows])
+        args = [np.pad(np.asarray(x[rows]), [(0, chunk - take)] + [(0, 0)] * (x.ndim - 1)) for x in arrays]
         out = fn(params, *args)
         parts.append({k: np.asarray(v)[:take] for k, v in out.items()})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -363,11 +368,11 @@ def main(argv):
     report = evaluate_workdir(
         config, apply_fn, params, f.workdir, f.frames, f.out, f.seed, pointing_frames=f.pointing_frames
     )
-    if "frames" in report:
+    if apply_fn.spec.variant == "no_attention":
+        print(f"step {step}: pointing game of the saliency baselines; wrote {report['out_dir']}")
+    else:
         seconds = report["seconds"]
         print(f"step {step}: {report['frames']} frames in {seconds:.0f} s; wrote {report['out_dir']}")
-    else:  # a model without attention: the baselines' pointing game only
-        print(f"step {step}: pointing game of the saliency baselines; wrote {report['out_dir']}")
 
 
 if __name__ == "__main__":

@@ -118,7 +118,7 @@ def write_pointing_only(out_dir, game):
     """faithfulness.{json,md} of a model without attention: the saliency baselines' pointing game."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    report = {"variant": "no_attention", "pointing_game": game}
+    report = {"variant": "no_attention", **({"pointing_game": game} if game is not None else {})}
     lines = [
         "# Explanations of a model without attention",
         "",

@@ -197,14 +197,7 @@ def box_scores(apply_fn, params, frames, chunk=32):
     A model without attention has the saliency baselines only (pooled into the
     same boxes), so attention and no-attention models compare on them.
     """
-    fn = _scores_fn(apply_fn.spec)
-    parts = []
-    for start in range(0, len(frames), chunk):
-        rows = np.asarray(frames[start : start + chunk])
-        take = len(rows)
-        out = fn(params, np.pad(rows, [(0, chunk - take), (0, 0), (0, 0), (0, 0)]))
-        parts.append({k: np.asarray(v)[:take] for k, v in out.items()})
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return faithfulness.in_chunks(_scores_fn(apply_fn.spec), params, (np.asarray(frames),), chunk)
 
 
 def summarise(scores, hits, valid, commands, seed=0):
