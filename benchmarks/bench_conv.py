@@ -3,7 +3,8 @@
 Per layer and resolution (88 x 200 and 264 x 600, batch 64 by default): the
 forward, and forward + backward as training runs it (weight gradient, and the
 input gradient except on the first layer), for every algorithm of
-`jaxdrive.models.conv` that applies. GFLOP/s count the direct conv's
+`jaxdrive.models.conv` that applies (the oneDNN ones where the library is
+built; `onednn_bf16`, inexact, is timed too but never counted as fastest). GFLOP/s count the direct conv's
 multiply-adds (x2; x3 forward+backward, x2 on the first layer), so Winograd's
 saved multiplications show as a higher rate. Then the model's training step
 (`bench_model.JaxModel`, the same step as the `model` part) under 'xla' and
@@ -29,7 +30,8 @@ def layer_timings(hw, batch, calls):
         params, x, g = conv.example_inputs(shape, jnp.float32, batch)
         flops = shape.flops(batch)
         rows = {}
-        for name in conv.candidates(shape):
+        inexact = tuple(n for n in conv.INEXACT if conv.applies(n, shape.kernel, shape.stride))
+        for name in conv.candidates(shape) + inexact:
             fwd = conv.time_fn(conv.forward_fn(name, shape), (params, x), calls)
             both = conv.time_fn(conv.step_fn(name, shape), (params, x, g), calls)
             rows[name] = {
@@ -103,18 +105,21 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, calls=3):
 
 def rows(result):
     """Table rows (4 columns) for benchmarks.run's table."""
+    from jaxdrive.models import conv
+
     out = []
     for key, r in result.items():
         if not isinstance(r, dict) or "layers" not in r:
             continue
         for layer, algos in r["layers"].items():
-            best = min(algos, key=lambda n: algos[n]["forward_backward_ms"])
+            exact = [n for n in algos if n not in conv.INEXACT]
+            best = min(exact, key=lambda n: algos[n]["forward_backward_ms"])
             for name, t in algos.items():
                 out.append((
                     f"conv {layer} {name}",
                     f"fwd {t['forward_gflop_per_s']:.0f} GFLOP/s",
                     f"fwd+bwd {t['forward_backward_gflop_per_s']:.0f} GFLOP/s",
-                    "fastest" if name == best else "",
+                    "fastest" if name == best else "bf16, inexact" if name in conv.INEXACT else "",
                 ))  # fmt: skip
         for label, s in r["train_step"].items():
             if isinstance(s, dict):

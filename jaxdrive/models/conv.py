@@ -1,8 +1,9 @@
 """Convolution algorithms for the backbone's VALID NHWC/HWIO convs, one chosen per layer.
 
-Every algorithm computes the same sums as `lax.conv_general_dilated` (up to
-float rounding; tests/test_conv.py holds them to 1e-5 relative in fp32), so the
-choice is one of speed only:
+Every algorithm of ALGORITHMS computes the same sums as `lax.conv_general_dilated`
+(up to float rounding; tests/test_conv.py holds them to 1e-5 relative in fp32),
+so the choice among them is one of speed only (INEXACT ones, named only, trade
+precision too):
 
 - `xla`: today's path, `layers.conv` as it is (XLA's convolution; strided convs
   on >= 8 channels take their gradients via space-to-depth). The default.
@@ -19,17 +20,31 @@ choice is one of speed only:
   im2col patches contracted with the output gradient in CHUNKS pieces over the
   batch x spatial axis, summed (a `custom_vjp`).
 - `im2col`: explicit patches times the [k*k*C, out] weight matrix, one GEMM.
+- `onednn`: oneDNN's convolution primitives (forward with bias, backward data,
+  backward weights + bias) as XLA FFI custom calls (`jaxdrive.models.onednn`,
+  a C++ library that `make install` builds). Operands in x's dtype, exact in
+  fp32 like the others. Applies to every layer where the library loads and the
+  backend is the CPU, to none elsewhere.
+- `onednn_bf16` (in INEXACT, not in ALGORITHMS): the same with x, w and the
+  output gradient rounded to bfloat16 (sums, outputs and gradients in fp32 for
+  an fp32 model), so oneDNN runs its AMX bf16 kernels. Not exact: within
+  BF16_TOLERANCE (1e-2 relative, measured <= 3e-3) of the fp32 conv. Never
+  picked by 'auto'; only when named.
 
 `model.conv_impl` picks them (`resolve`): 'xla'; 'auto'; one algorithm name
 (where it applies, 'xla' elsewhere); or one name per layer, comma-separated,
-each an algorithm or 'auto'. 'auto' measures every algorithm that applies to a
-layer, forward + backward at batch AUTO_BATCH, once per (layer shape, dtype,
+each an algorithm or 'auto'. A oneDNN name where the library is not
+available (not built, or not loadable; `onednn.reason()` says why) falls back
+to 'xla' with a logged warning, in either form, so a config runs everywhere.
+'auto' measures every algorithm of ALGORITHMS that applies to a layer,
+forward + backward at batch AUTO_BATCH, once per (layer shape, dtype,
 backend), and keeps the fastest in a JSON file (`cache_path`), as cuDNN's
 benchmark mode does. It measures when the model is built, outside any jit.
 """
 
 import functools
 import json
+import logging
 import os
 import platform
 import statistics
@@ -42,8 +57,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdrive.models import layers
+from jaxdrive.models import layers, onednn
 
+# Exact algorithms (fp32: within 1e-5 of XLA's conv), the ones 'auto' measures.
 ALGORITHMS = (
     "xla",
     "winograd",
@@ -51,15 +67,26 @@ ALGORITHMS = (
     "space_to_depth_winograd",
     "chunked_wgrad",
     "im2col",
+    "onednn",
 )
+# Algorithms that change the numbers (bf16 operands), used only where named.
+INEXACT = ("onednn_bf16",)
+NAMES = ALGORITHMS + INEXACT
+ONEDNN = ("onednn", "onednn_bf16")
+BF16_TOLERANCE = 1e-2  # onednn_bf16 vs the fp32 conv: max |a - b| / max |b| (tests/test_conv_onednn.py)
 AUTO = "auto"
 AUTO_BATCH = 64  # the paper's batch, and every experiment's but smoke's
 CHUNKS = 16  # the issue's probe: 16 summed chunks ran a weight-gradient dot 1.8x faster than one
 CACHE_ENV = "JAXDRIVE_CONV_CACHE"
 
 
+log = logging.getLogger(__name__)
+
+
 def applies(name, kernel, stride):
-    """Whether algorithm `name` can compute a kernel x kernel, stride-`stride` conv."""
+    """Whether algorithm `name` can compute a kernel x kernel, stride-`stride` conv here."""
+    if name in ONEDNN:
+        return onednn.available()
     if name == "winograd":
         return kernel == 3 and stride == 1
     if name == "space_to_depth":
@@ -73,6 +100,9 @@ def conv(params, x, stride, algorithm="xla"):
     """VALID convolution of NHWC `x` with HWIO weights, plus bias, by `algorithm`."""
     if algorithm == "xla":
         return layers.conv(params, x, stride)
+    if algorithm in ONEDNN:
+        compute_dtype = jnp.bfloat16 if algorithm == "onednn_bf16" else None
+        return onednn.conv(x, params["w"], params["b"], stride, compute_dtype)
     w = params["w"].astype(x.dtype)
     return _KERNELS[algorithm](x, w, stride) + params["b"].astype(x.dtype)
 
@@ -210,21 +240,30 @@ def parse(value, layer_specs):
 
     def error(reason):
         valid = "; ".join(
-            f"layer {i + 1} ({k}x{k}, stride {s}): {', '.join(n for n in ALGORITHMS if applies(n, k, s))}"
+            f"layer {i + 1} ({k}x{k}, stride {s}): {', '.join(n for n in NAMES if applies(n, k, s))}"
             for i, (k, s) in enumerate(layer_specs)
         )
         return ValueError(
             f"config.model.conv_impl={value!r}: {reason}; expected 'xla', 'auto', one of "
-            f"{ALGORITHMS} (used where it applies, 'xla' elsewhere), or {len(layer_specs)} "
+            f"{NAMES} (used where it applies, 'xla' elsewhere), or {len(layer_specs)} "
             f"comma-separated names, one per layer, each 'auto' or one of [{valid}]"
         )
 
     if not isinstance(value, str):
         raise error("not a string")
     names = [n.strip() for n in value.split(",")]
+    missing = [] if onednn.available() else sorted({n for n in names if n in ONEDNN})
+    if missing:  # the machine lacks the library: a config that names it still runs, on XLA
+        log.warning(
+            "config.model.conv_impl=%r: %s not available (%s); those layers use 'xla'",
+            value,
+            " and ".join(repr(n) for n in missing),
+            onednn.reason(),
+        )
+        names = ["xla" if n in missing else n for n in names]
     if len(names) == 1:
         (name,) = names
-        if name != AUTO and name not in ALGORITHMS:
+        if name != AUTO and name not in NAMES:
             raise error(f"unknown name {name!r}")
         return tuple(name if name == AUTO or applies(name, k, s) else "xla" for k, s in layer_specs)
     if len(names) != len(layer_specs):
@@ -275,6 +314,7 @@ class LayerShape(typing.NamedTuple):
 
 
 def candidates(shape):
+    """The exact algorithms that can run `shape` here ('auto' picks among these; never INEXACT)."""
     return tuple(n for n in ALGORITHMS if applies(n, shape.kernel, shape.stride))
 
 
@@ -296,9 +336,15 @@ def cpu_name():
 
 
 def cache_key(shape, dtype, batch=AUTO_BATCH):
-    """The cache entry's name: backend (device, CPU, core count, JAX version), dtype, shape."""
+    """The cache entry's name: backend (device, CPU, core count, JAX version), dtype, shape.
+
+    With the oneDNN library loaded the backend part names its version too, so
+    choices measured without it are not taken for a process that has it.
+    """
     device = f"{jax.default_backend()}:{jax.devices()[0].device_kind}:{cpu_name()}"
     machine = f"{device}:{os.cpu_count()}cpu:jax{jax.__version__}"
+    if onednn.available():
+        machine += f":onednn{onednn.status().version}"
     (h, w), c, k, s, o, dx = shape
     return f"{machine}|{jnp.dtype(dtype).name}|x{batch}x{h}x{w}x{c}|k{k}s{s}o{o}|{'dx,dw' if dx else 'dw'}"
 

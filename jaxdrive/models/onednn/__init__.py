@@ -1,0 +1,165 @@
+"""oneDNN convolutions as XLA FFI custom calls: conv_impl 'onednn' and 'onednn_bf16' (issue 18).
+
+`conv_ffi.cc` holds three FFI handlers (forward with bias, backward data,
+backward weights + bias) for the backbone's VALID NHWC/HWIO convs; `build.py`
+compiles it into `_conv_ffi.so` beside this file on `make install`. This module
+loads that library (or $JAXDRIVE_ONEDNN_LIB), registers the handlers as XLA
+CPU custom-call targets, and wraps them in one `jax.custom_vjp` (`conv`).
+
+`status()` says whether the library loads and why not; `available()` is that
+and a CPU default backend (the targets are CPU-only). When it is not available
+`conv.applies` is False for both names and the model uses XLA's convs.
+
+The calls take their shapes from the arrays, so any batch size works, under jit
+or not; under vmap they run one example at a time (vmap_method='sequential').
+"""
+
+import ctypes
+import functools
+import os
+import threading
+import typing
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+LIBRARY_ENV = "JAXDRIVE_ONEDNN_LIB"  # the .so to load instead of _conv_ffi.so beside this file
+DEFAULT_LIBRARY = Path(__file__).resolve().parent / "_conv_ffi.so"
+TARGETS = {
+    "fwd": "jaxdrive_onednn_conv_fwd",
+    "bwd_data": "jaxdrive_onednn_conv_bwd_data",
+    "bwd_weights": "jaxdrive_onednn_conv_bwd_weights",
+}
+
+_lock = threading.Lock()
+_registered = {}  # target name -> path of the library whose handler it is
+
+
+class Status(typing.NamedTuple):
+    available: bool
+    reason: str  # why not, else ''
+    version: str  # oneDNN's version, else ''
+    path: Path
+
+
+def library_path():
+    env = os.environ.get(LIBRARY_ENV)
+    return Path(env) if env else DEFAULT_LIBRARY
+
+
+def status(path=None):
+    """Load the library at `path` (default `library_path()`) and register its FFI targets, once.
+
+    The first library that loads in a process provides the targets; later paths
+    are only checked for loading. Cached per path.
+    """
+    return _status(Path(path) if path is not None else library_path())
+
+
+@functools.cache
+def _status(path):
+    if not path.exists():
+        return Status(False, f"{path} does not exist (built by `make install`)", "", path)
+    try:
+        lib = ctypes.CDLL(str(path))
+        handlers = {name: getattr(lib, symbol) for name, symbol in TARGETS.items()}
+        version_fn = lib.jaxdrive_onednn_version
+    except (OSError, AttributeError) as e:
+        return Status(False, f"{path} does not load: {e}", "", path)
+    version_fn.restype = ctypes.c_char_p
+    version = version_fn().decode()
+    with _lock:
+        if not _registered:
+            for name, handler in handlers.items():
+                jax.ffi.register_ffi_target(TARGETS[name], jax.ffi.pycapsule(handler), platform="cpu")
+                _registered[TARGETS[name]] = path
+    return Status(True, "", version, path)
+
+
+def available():
+    """Whether the 'onednn' algorithms can run here: the library loads and the backend is the CPU."""
+    if jax.default_backend() != "cpu":
+        return False
+    return status().available
+
+
+def reason():
+    """Why `available()` is False ('' when it is True)."""
+    if jax.default_backend() != "cpu":
+        return f"the default backend is {jax.default_backend()!r}, the oneDNN targets are CPU-only"
+    return status().reason
+
+
+def _require():
+    if not available():
+        raise RuntimeError(f"the oneDNN conv library is not available: {reason()}")
+
+
+def _out_hw(in_hw, kernel_hw, stride):
+    return tuple((i - k) // stride + 1 for i, k in zip(in_hw, kernel_hw, strict=True))
+
+
+def forward(x, w, b, stride, out_dtype):
+    """VALID conv of NHWC x with HWIO w, stride `stride`, plus f32 bias b; y in out_dtype."""
+    _require()  # registers the targets
+    n, h, wd, _ = x.shape
+    oh, ow = _out_hw((h, wd), w.shape[:2], stride)
+    y = jax.ShapeDtypeStruct((n, oh, ow, w.shape[3]), out_dtype)
+    call = jax.ffi.ffi_call(TARGETS["fwd"], y, vmap_method="sequential")
+    return call(x, w, b.astype(jnp.float32), stride=np.int64(stride))
+
+
+def backward_data(g, w, in_hw, stride, out_dtype):
+    """The input gradient [N, H, W, C] of the conv, from the output gradient g, in out_dtype."""
+    _require()  # registers the targets
+    dx = jax.ShapeDtypeStruct((g.shape[0], *in_hw, w.shape[2]), out_dtype)
+    call = jax.ffi.ffi_call(TARGETS["bwd_data"], dx, vmap_method="sequential")
+    return call(g, w, stride=np.int64(stride))
+
+
+def backward_weights(x, g, kernel_hw, stride):
+    """(weight gradient [KH, KW, C, O], bias gradient [O]), both f32."""
+    _require()  # registers the targets
+    o = g.shape[3]
+    shapes = (
+        jax.ShapeDtypeStruct((*kernel_hw, x.shape[3], o), jnp.float32),
+        jax.ShapeDtypeStruct((o,), jnp.float32),
+    )
+    call = jax.ffi.ffi_call(TARGETS["bwd_weights"], shapes, vmap_method="sequential")
+    return call(x, g, stride=np.int64(stride))
+
+
+def conv(x, w, b, stride, compute_dtype=None):
+    """VALID conv of NHWC x with HWIO w plus bias b, by oneDNN; differentiable (custom_vjp).
+
+    compute_dtype: the operands' dtype inside oneDNN (None: x's). bfloat16 with
+    f32 x is 'onednn_bf16': x, w and the output gradient rounded to bf16, sums
+    in f32, outputs and gradients in x's / w's / b's dtypes.
+    """
+    _require()
+    compute_dtype = jnp.dtype(compute_dtype or x.dtype)
+    return _conv(x, w, b, int(stride), compute_dtype)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def _conv(x, w, b, stride, compute_dtype):
+    return forward(x.astype(compute_dtype), w.astype(compute_dtype), b, stride, x.dtype)
+
+
+def _conv_fwd(x, w, b, stride, compute_dtype):
+    xc = x.astype(compute_dtype)
+    y = forward(xc, w.astype(compute_dtype), b, stride, x.dtype)
+    return y, (xc, w, b)
+
+
+def _conv_bwd(stride, compute_dtype, residuals, g):
+    xc, w, b = residuals
+    gc = g.astype(compute_dtype)
+    dx = backward_data(gc, w.astype(compute_dtype), xc.shape[1:3], stride, g.dtype)  # g: x's dtype
+    dw, db = backward_weights(xc, gc, w.shape[:2], stride)
+    return dx, dw.astype(w.dtype), db.astype(b.dtype)
+
+
+_conv.defvjp(_conv_fwd, _conv_bwd)

@@ -1,0 +1,203 @@
+"""The oneDNN conv algorithms (FFI custom calls): exact in fp32, bf16 within its tolerance, the fallback.
+
+Skipped, with the reason, where the library is not built or does not load
+(`make install` builds it; `python -m jaxdrive.models.onednn.build --strict` says why not).
+"""
+
+import functools
+import logging
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax import lax
+
+from jaxdrive import losses, train
+from jaxdrive.data import corl2017
+from jaxdrive.models import backbone, conv, onednn
+from jaxdrive.train_state import create_train_state
+
+needs_library = pytest.mark.skipif(
+    not onednn.available(), reason=f"oneDNN conv library unavailable: {onednn.reason()}"
+)
+
+RESOLUTIONS = ((88, 200), (264, 600))
+LAYERS = [(hw, i) for hw in RESOLUTIONS for i in range(len(backbone.LAYERS))]
+IDS = [f"{h}x{w}-conv{i + 1}" for (h, w), i in LAYERS]
+
+
+def _relative(a, b):
+    """max |a - b| / max |b| (as tests/test_conv.py)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+def _reference(params, x, stride):
+    y = lax.conv_general_dilated(
+        x, params["w"].astype(x.dtype), (stride, stride), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")
+    )
+    return y + params["b"].astype(x.dtype)
+
+
+def _value_and_vjp(fn, params, x, g):
+    y, vjp = jax.vjp(fn, params, x)
+    return y, *vjp(g)
+
+
+def _errors(name, shape, dtype=jnp.float32, batch=2, seed=0):
+    params, x, g = conv.example_inputs(shape, dtype, batch=batch, seed=seed)
+    got = jax.jit(functools.partial(_value_and_vjp, lambda p, x: conv.conv(p, x, shape.stride, name)))
+    want = jax.jit(functools.partial(_value_and_vjp, lambda p, x: _reference(p, x, shape.stride)))
+    (y, dp, dx), (y0, dp0, dx0) = got(params, x, g), want(params, x, g)
+    assert y.shape == y0.shape == (batch, *shape.out_hw(), shape.out_channels)
+    assert y.dtype == x.dtype and dx.dtype == x.dtype
+    assert dp["w"].dtype == dp0["w"].dtype == jnp.float32 and dp["b"].dtype == jnp.float32
+    return {
+        "forward": _relative(y, y0),
+        "input grad": _relative(dx, dx0),
+        "weight grad": _relative(dp["w"], dp0["w"]),
+        "bias grad": _relative(dp["b"], dp0["b"]),
+    }
+
+
+@needs_library
+@pytest.mark.parametrize(("hw", "layer"), LAYERS, ids=IDS)
+def test_fp32_matches_xla_conv(hw, layer):
+    errors = _errors("onednn", backbone.layer_shapes(hw)[layer], seed=layer)
+    assert max(errors.values()) < 1e-5, errors
+
+
+@needs_library
+@pytest.mark.parametrize(("hw", "layer"), LAYERS, ids=IDS)
+def test_bf16_within_its_tolerance(hw, layer):
+    errors = _errors("onednn_bf16", backbone.layer_shapes(hw)[layer], seed=layer)
+    assert max(errors.values()) < conv.BF16_TOLERANCE, errors
+    assert max(errors.values()) > 1e-5, errors  # it did round to bf16 (the switch works)
+
+
+@needs_library
+@pytest.mark.parametrize("layer", range(len(backbone.LAYERS)))
+def test_bf16_model_dtype(layer):
+    """A bfloat16 model (x in bf16): 'onednn' against fp32 sums of the same bf16 numbers.
+
+    Outputs and the input gradient are rounded to bf16 once; weight and bias
+    gradients come back in fp32 (XLA's bf16 path rounds those to bf16 too).
+    """
+    shape = backbone.layer_shapes((88, 200))[layer]
+    params, x, g = conv.example_inputs(shape, jnp.bfloat16, batch=2, seed=layer)
+    y, dp, dx = jax.jit(
+        functools.partial(_value_and_vjp, lambda p, x: conv.conv(p, x, shape.stride, "onednn"))
+    )(params, x, g)
+    assert y.dtype == dx.dtype == jnp.bfloat16
+    w, x32, g32 = (a.astype(jnp.bfloat16).astype(jnp.float32) for a in (params["w"], x, g))  # bf16 values
+    reference = jax.jit(functools.partial(_value_and_vjp, lambda p, x: _reference(p, x, shape.stride)))
+    y0, dp0, dx0 = reference({"w": w, "b": params["b"]}, x32, g32)
+    errors = {
+        "forward": _relative(y, y0),
+        "input grad": _relative(dx, dx0),
+        "weight grad": _relative(dp["w"], dp0["w"]),
+        "bias grad": _relative(dp["b"], dp0["b"]),
+    }
+    assert max(errors.values()) < conv.BF16_TOLERANCE, errors
+
+
+@needs_library
+def test_any_batch_size_jit_eager_and_vmap():
+    shape = backbone.layer_shapes((88, 200))[3]
+    params, x, _ = conv.example_inputs(shape, jnp.float32, batch=3)
+    fn = jax.jit(lambda p, x: conv.conv(p, x, shape.stride, "onednn"))
+    for batch in (1, 3):  # one jitted function, batch sizes it was not traced for
+        want = _reference(params, x[:batch], 1)
+        np.testing.assert_allclose(fn(params, x[:batch]), want, rtol=1e-5, atol=1e-5)
+    eager = conv.conv(params, x, shape.stride, "onednn")
+    np.testing.assert_allclose(eager, _reference(params, x, 1), rtol=1e-5, atol=1e-5)
+    mapped = jax.vmap(lambda x: conv.conv(params, x, shape.stride, "onednn"))(x[:, None])
+    np.testing.assert_allclose(mapped[:, 0], eager, rtol=1e-5, atol=1e-5)  # sequential under vmap
+
+
+@needs_library
+def test_auto_considers_onednn_but_never_bf16(tmp_path):
+    shape = backbone.layer_shapes((88, 200))[0]
+    assert "onednn" in conv.candidates(shape) and "onednn_bf16" not in conv.candidates(shape)
+    timed = []
+
+    def timer(name, shape, dtype, batch):
+        timed.append(name)
+        return 0.5 if name == "onednn" else 1.0
+
+    assert conv.choose(shape, jnp.float32, 64, timer, tmp_path / "c.json") == "onednn"
+    assert "onednn_bf16" not in timed
+    assert "onednn" in conv.cache_key(shape, jnp.float32)  # choices made without it are not reused
+    specs = [(k, s) for k, s, _ in backbone.LAYERS]
+    assert conv.parse("onednn_bf16", specs) == ("onednn_bf16",) * 5
+    assert conv.parse("onednn,xla,auto,onednn_bf16,winograd", specs)[3] == "onednn_bf16"
+
+
+def test_missing_library_falls_back_to_xla(tmp_path, monkeypatch, caplog):
+    monkeypatch.setenv(onednn.LIBRARY_ENV, str(tmp_path / "missing.so"))
+    assert not onednn.available() and "does not exist" in onednn.reason()
+    for name in conv.ONEDNN:
+        assert not conv.applies(name, 5, 2) and not conv.applies(name, 3, 1)
+    shape = backbone.layer_shapes((88, 200))[3]
+    assert "onednn" not in conv.candidates(shape)
+    specs = [(k, s) for k, s, _ in backbone.LAYERS]
+    with caplog.at_level(logging.WARNING, logger=conv.__name__):
+        assert conv.parse("onednn", specs) == ("xla",) * 5
+        assert conv.parse("onednn_bf16,xla,auto,onednn,winograd", specs) == (
+            "xla",
+            "xla",
+            "auto",
+            "xla",
+            "winograd",
+        )
+    assert "not available" in caplog.text and "missing.so" in caplog.text
+    params, x, _ = conv.example_inputs(shape, jnp.float32, batch=1)
+    with pytest.raises(RuntimeError, match="oneDNN conv library is not available"):
+        conv.conv(params, x, 1, "onednn")
+
+
+def test_a_file_that_is_not_the_library_does_not_load(tmp_path):
+    bad = tmp_path / "bad.so"
+    bad.write_text("not a shared object")
+    status = onednn.status(bad)
+    assert not status.available and "does not load" in status.reason
+
+
+def _train(config, batch, steps):
+    """(loss per step, all parameters' total update, flattened; the first step's gradients)."""
+    state = create_train_state(config, jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(1)
+    images, commands = losses.batch_to_model_inputs(config, batch, jax.random.fold_in(key, 0))
+    first_grads = jax.jit(
+        jax.grad(lambda p: losses.steer_loss(state.apply_fn.raw(p, images, commands), batch["steer"]))
+    )(state.params)
+    start = jax.tree.map(np.asarray, state.params)
+    step = jax.jit(functools.partial(train.train_step, config), donate_argnums=0)
+    step_losses = []
+    for _ in range(steps):
+        state, metrics = step(state, batch, key)
+        step_losses.append(float(metrics["loss"]))
+    update = jax.tree.map(lambda a, b: np.asarray(a) - b, state.params, start)
+    return np.asarray(step_losses), np.concatenate([u.ravel() for u in jax.tree.leaves(update)]), first_grads
+
+
+@needs_library
+def test_train_steps_under_onednn_match_xla(smoke_config, corl2017_folder):
+    rgb, targets = corl2017.read_file(sorted(Path(corl2017_folder).glob("*.h5"))[0])
+    batch = {
+        "frames": jnp.asarray(rgb[:8]),
+        "steer": jnp.asarray(targets[:8, corl2017.COLUMN["steer"]]),
+        "command": jnp.asarray(targets[:8, corl2017.COLUMN["command"]].astype(np.int32)),
+    }
+    steps = 10
+    want_losses, want_update, want_grads = _train(smoke_config, batch, steps)
+    smoke_config.model.conv_impl = "onednn"
+    step_losses, update, grads = _train(smoke_config, batch, steps)
+    # One step from the same state: the whole model's gradients, as exact as each conv.
+    for g, g0 in zip(jax.tree.leaves(grads), jax.tree.leaves(want_grads), strict=True):
+        assert _relative(g, g0) < 1e-5
+    # Adam steps: float noise can flip a ReLU unit (see tests/test_conv.py), hence the looser bounds.
+    np.testing.assert_allclose(step_losses, want_losses, rtol=1e-3)
+    assert np.linalg.norm(update - want_update) < 2e-2 * np.linalg.norm(want_update)
