@@ -8,7 +8,9 @@ from that crop geometry directly, so the frames match without rendering the
 plane and sampling the town's raster; buildings, poles, trees, vehicles and
 pedestrians are boxes, hit by exact slab ray-box tests. To keep the cost fixed,
 only the K_STATIC nearest static boxes (and the nearest vehicles and
-pedestrians) are traced per frame.
+pedestrians) are traced per frame, and each strip of STRIP_COLS columns only
+against those of them its rays can meet (`_trace_strips`; the same frame as
+tracing them all, bit for bit).
 
 `classes` gives each pixel of a frame one of the eight CLASSES, from the same
 rays and the same nearest hit (box, ground or sky) as `render` (both read
@@ -221,21 +223,7 @@ def _trace(d, origin, boxes, num_axis_aligned):
     inv_dx, inv_dy, inv_z = _safe_inverse(dx), _safe_inverse(dy), _safe_inverse(dz)
 
     def slab(carry, b, i, lox, loy, inv_x, inv_y):
-        t_best, i_best, a_best = carry
-        hx, hy = b.half[0], b.half[1]
-        tx1, tx2 = (-hx - lox) * inv_x, (hx - lox) * inv_x
-        ty1, ty2 = (-hy - loy) * inv_y, (hy - loy) * inv_y
-        tz1, tz2 = (b.z0 - oz) * inv_z, (b.z1 - oz) * inv_z
-        nx, ny, nz = jnp.minimum(tx1, tx2), jnp.minimum(ty1, ty2), jnp.minimum(tz1, tz2)
-        t_near = jnp.maximum(jnp.maximum(nx, ny), nz)
-        t_far = jnp.minimum(jnp.minimum(jnp.maximum(tx1, tx2), jnp.maximum(ty1, ty2)), jnp.maximum(tz1, tz2))
-        hit = (t_near <= t_far) & (t_near > 0) & (t_near < t_best)
-        axis = jnp.where(t_near == nx, 0, jnp.where(t_near == ny, 1, 2))
-        return (
-            jnp.where(hit, t_near, t_best),
-            jnp.where(hit, i, i_best),
-            jnp.where(hit, axis, a_best),
-        )
+        return _slab(carry, b.half[0], b.half[1], b.z0 - oz, b.z1 - oz, i, lox, loy, inv_x, inv_y, inv_z)
 
     def aligned_box(carry, box_and_index):
         b, i = box_and_index
@@ -259,6 +247,166 @@ def _trace(d, origin, boxes, num_axis_aligned):
     if boxes.count > k:
         carry, _ = jax.lax.scan(rotated_box, carry, (boxes[k:], index[k:]), unroll=2)
     return carry
+
+
+def _slab(carry, hx, hy, dz0, dz1, i, lox, loy, inv_x, inv_y, inv_z, valid=True):
+    """One box's slab test, kept where it is nearer than the carry's (t, box index, face axis).
+
+    The ray starts at (lox, loy) in the box's own frame, dz0 and dz1 below and above the box's
+    bottom and top; inv_*: the inverse direction. Every argument broadcasts against the rays.
+    """
+    t_best, i_best, a_best = carry
+    tx1, tx2 = (-hx - lox) * inv_x, (hx - lox) * inv_x
+    ty1, ty2 = (-hy - loy) * inv_y, (hy - loy) * inv_y
+    tz1, tz2 = dz0 * inv_z, dz1 * inv_z
+    nx, ny, nz = jnp.minimum(tx1, tx2), jnp.minimum(ty1, ty2), jnp.minimum(tz1, tz2)
+    t_near = jnp.maximum(jnp.maximum(nx, ny), nz)
+    t_far = jnp.minimum(jnp.minimum(jnp.maximum(tx1, tx2), jnp.maximum(ty1, ty2)), jnp.maximum(tz1, tz2))
+    hit = (t_near <= t_far) & (t_near > 0) & (t_near < t_best) & valid
+    axis = jnp.where(t_near == nx, 0, jnp.where(t_near == ny, 1, 2))
+    return (
+        jnp.where(hit, t_near, t_best),
+        jnp.where(hit, i, i_best),
+        jnp.where(hit, axis, a_best),
+    )
+
+
+# Culling: a frame's rays are traced strip by strip, STRIP_COLS output columns a strip, each
+# strip against only the boxes whose footprint, seen from the camera, spans an azimuth that
+# one of its rays has (a ray can only meet a box whose footprint its ground track crosses).
+# The boxes a strip keeps are traced in their order, so the nearest hit, its box and its face
+# are those of tracing every box (`_trace`): the frames are the same, bit for bit (tested).
+STRIP_COLS = 8
+AZIMUTH_MARGIN = 0.01  # rad, added to either side of a strip's and a box's azimuth range
+INSIDE_MARGIN = 0.1  # m: a camera this near a footprint traces the box in every strip
+
+
+@functools.cache
+def _strip_azimuths(supersample):
+    """(lowest, highest) azimuth [S] (rad, left of forward) of the camera rays of each strip."""
+    rays = camera_rays(supersample).astype(np.float64)  # [H, W, 3]
+    h, w, _ = rays.shape
+    cols = STRIP_COLS * supersample
+    azimuth = np.arctan2(rays[..., 1], rays[..., 0]).reshape(h, w // cols, cols)
+    return azimuth.min((0, 2)) - AZIMUTH_MARGIN, azimuth.max((0, 2)) + AZIMUTH_MARGIN
+
+
+def _strip_boxes(boxes, cam_xy, cam_yaw, num_axis_aligned, supersample):
+    """(box indices [S, K], the first count[s] of them those strip s traces, in order; count [S])."""
+    k = boxes.count
+    yaw = jnp.where(jnp.arange(k) < num_axis_aligned, 0.0, boxes.yaw)
+    cb, sb = jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]
+    ux = boxes.half[:, :1] * jnp.array([1.0, 1.0, -1.0, -1.0])
+    uy = boxes.half[:, 1:] * jnp.array([1.0, -1.0, 1.0, -1.0])
+    rel = boxes.centre - cam_xy  # [K, 2]
+    corners_x = rel[:, :1] + cb * ux - sb * uy  # [K, 4], from the camera
+    corners_y = rel[:, 1:] + sb * ux + cb * uy
+    c, s = jnp.cos(cam_yaw), jnp.sin(cam_yaw)
+
+    def azimuth(x, y):  # left of the camera's forward
+        return jnp.arctan2(-x * s + y * c, x * c + y * s)
+
+    centre = azimuth(rel[:, 0], rel[:, 1])[:, None]
+    # The footprint is convex and the camera outside it, so its corners lie within pi of the
+    # centre's direction, and their azimuths' range is the footprint's.
+    offset = jnp.mod(azimuth(corners_x, corners_y) - centre + np.pi, 2 * np.pi) - np.pi
+    low = (centre + offset.min(1, keepdims=True))[:, 0] - AZIMUTH_MARGIN
+    high = (centre + offset.max(1, keepdims=True))[:, 0] + AZIMUTH_MARGIN
+    local_x = -(cb[:, 0] * rel[:, 0] + sb[:, 0] * rel[:, 1])  # the camera in the box's frame
+    local_y = -(-sb[:, 0] * rel[:, 0] + cb[:, 0] * rel[:, 1])
+    inside = (jnp.abs(local_x) <= boxes.half[:, 0] + INSIDE_MARGIN) & (
+        jnp.abs(local_y) <= boxes.half[:, 1] + INSIDE_MARGIN
+    )
+    strip_low, strip_high = (jnp.asarray(a, jnp.float32)[:, None] for a in _strip_azimuths(supersample))
+    overlap = inside[None]
+    for turn in (-2 * np.pi, 0.0, 2 * np.pi):
+        overlap = overlap | ((low[None] + turn <= strip_high) & (high[None] + turn >= strip_low))
+    order = jnp.argsort(~overlap, axis=1, stable=True)  # the kept boxes first, in index order
+    return order.astype(jnp.int32), overlap.sum(1)
+
+
+def _strips(x, supersample):
+    """Pixels [..., H * W] in row-major order -> [..., H * W] strip by strip (each strip row-major)."""
+    h, w, cols = OUT_H * supersample, OUT_W * supersample, STRIP_COLS * supersample
+    lead = x.shape[:-1]
+    x = x.reshape(*lead, h, w // cols, cols)
+    return x.swapaxes(-3, -2).reshape(*lead, h * w)
+
+
+def _unstrip(x, supersample):
+    """The inverse of `_strips`: [..., H * W] strip by strip -> [..., H, W]."""
+    h, w, cols = OUT_H * supersample, OUT_W * supersample, STRIP_COLS * supersample
+    lead = x.shape[:-1]
+    return x.reshape(*lead, w // cols, h, cols).swapaxes(-3, -2).reshape(*lead, h, w)
+
+
+def _trace_strips(d, origin, boxes, num_axis_aligned, cam_yaw, supersample):
+    """`_trace` of the camera's ray grid in strip order (`_world_rays(..., strips=True)`).
+
+    Each strip is traced against the boxes it can meet (`_strip_boxes`): first its boxes
+    without yaw, then the others, each as `_trace` does it. Each loop runs as many times as
+    the strip with the most such boxes has; each time every strip traces its next box (or
+    none, once its boxes are done). The hits come back in strip order too.
+
+    XLA CPU fuses multiplies and adds (FMA) as the shape of the expression suggests, so the
+    two loops spell the slab tests as `_trace` spells them, with the box's numbers a column
+    against the strip's rays: spelt otherwise (one loop choosing the rotation per box with
+    `where`), some distances moved by an ulp.
+    """
+    ox, oy, oz = origin
+    h, w = OUT_H * supersample, OUT_W * supersample
+    cols = STRIP_COLS * supersample
+    strips = w // cols
+    dx, dy, dz = (jnp.broadcast_to(x, (h * w,)).reshape(strips, h * cols) for x in d)
+    inv_dx, inv_dy, inv_z = _safe_inverse(dx), _safe_inverse(dy), _safe_inverse(dz)
+    order, count = _strip_boxes(boxes, jnp.stack([ox, oy]), cam_yaw, num_axis_aligned, supersample)
+    kept = jnp.arange(boxes.count)[None, :] < count[:, None]
+    num_aligned = jnp.sum(kept & (order < num_axis_aligned), axis=1)  # [S], the first of each strip's boxes
+
+    def column(x):
+        return x[:, None]
+
+    def slab(carry, b, i, lox, loy, inv_x, inv_y, valid):
+        return _slab(
+            carry,
+            column(b.half[:, 0]),
+            column(b.half[:, 1]),
+            column(b.z0 - oz),
+            column(b.z1 - oz),
+            column(i),
+            lox,
+            loy,
+            inv_x,
+            inv_y,
+            inv_z,
+            column(valid),
+        )
+
+    def aligned_box(state):
+        n, carry = state
+        i = order[:, n]
+        b = boxes[i]
+        lox, loy = column(ox - b.centre[:, 0]), column(oy - b.centre[:, 1])
+        return n + 1, slab(carry, b, i, lox, loy, inv_dx, inv_dy, n < num_aligned)
+
+    def rotated_box(state):
+        n, carry = state
+        i = jnp.take_along_axis(order, column(jnp.minimum(num_aligned + n, boxes.count - 1)), 1)[:, 0]
+        b = boxes[i]
+        cb, sb = jnp.cos(b.yaw), jnp.sin(b.yaw)
+        rx, ry = ox - b.centre[:, 0], oy - b.centre[:, 1]
+        lox = cb * rx + sb * ry
+        loy = -sb * rx + cb * ry
+        inv_x = _safe_inverse(column(cb) * dx + column(sb) * dy)
+        inv_y = _safe_inverse(-column(sb) * dx + column(cb) * dy)
+        return n + 1, slab(carry, b, i, column(lox), column(loy), inv_x, inv_y, num_aligned + n < count)
+
+    shape = (strips, h * cols)
+    carry = (jnp.full(shape, _FAR, jnp.float32), jnp.zeros(shape, jnp.int32), jnp.zeros(shape, jnp.int32))
+    _, carry = jax.lax.while_loop(lambda state: state[0] < num_aligned.max(), aligned_box, (0, carry))
+    rotated = (count - num_aligned).max()
+    _, carry = jax.lax.while_loop(lambda state: state[0] < rotated, rotated_box, (0, carry))
+    return tuple(x.reshape(h * w) for x in carry)
 
 
 # Colours are channel-major, [3, P] (structure of arrays): every per-pixel
@@ -344,9 +492,14 @@ def _box_colour(box, axis, local_x, local_y, z, sky_reflection):
     return colour
 
 
-def _world_rays(cam_yaw, supersample):
-    """Camera rays in the world, (dx, dy, dz) each [P]: the car-frame rays turned by the yaw."""
+def _world_rays(cam_yaw, supersample, strips=False):
+    """Camera rays in the world, (dx, dy, dz) each [P]: the car-frame rays turned by the yaw.
+
+    strips: the pixels in strip order (`_strips`) rather than row by row.
+    """
     rays_car = camera_rays(supersample).reshape(-1, 3)
+    if strips:
+        rays_car = _strips(rays_car.T, supersample).T
     c, s = jnp.cos(cam_yaw), jnp.sin(cam_yaw)
     dx = rays_car[:, 0] * c - rays_car[:, 1] * s
     dy = rays_car[:, 0] * s + rays_car[:, 1] * c
@@ -354,44 +507,64 @@ def _world_rays(cam_yaw, supersample):
 
 
 @functools.cache
-def _ground_distance(supersample):
-    """Distance to the ground plane along each car-frame ray [P] (_FAR for rays above it)."""
+def _ground_distance(supersample, strips=False):
+    """Distance to the ground plane along each car-frame ray [P] (_FAR for rays above it).
+
+    strips: in strip order, as `_world_rays`.
+    """
     up = camera_rays(supersample)[..., 2].reshape(-1)
+    if strips:
+        up = _strips(up, supersample)
     return np.where(up < -1e-6, CAMERA_UP / -np.minimum(up, -1e-6), _FAR).astype(np.float32)
 
 
-def render(world, town, weather_row, cam_xy, cam_yaw, boxes, step, supersample=1, num_static=K_STATIC):
+def render(
+    world, town, weather_row, cam_xy, cam_yaw, boxes, step, supersample=1, num_static=K_STATIC, cull=True
+):
     """One camera frame: uint8 [88, 200, 3].
 
     world: `world.stacked_world()`, a world.World; town: int32 [] town id; weather_row: [NUM_PARAMS];
     cam_xy [2] (m) and cam_yaw (rad): the camera pose (see camera_pose);
     boxes: world.Boxes [K] from scene_boxes, the first num_static of them without yaw;
-    step: int32 [] (animates the rain).
+    step: int32 [] (animates the rain);
+    cull: trace strip by strip, each strip against the boxes it can meet (see STRIP_COLS),
+    x1.5 faster at batch 64 on a CPU; False traces every ray against every box. Same frame.
     """
-    rays = _world_rays(cam_yaw, supersample)
-    hits = _hits(world, town, cam_xy, rays, _ground_distance(supersample), boxes, num_static)
+    rays, t_ground, grid = _camera_grid(cam_yaw, supersample, cull)
+    hits = _hits(world, town, cam_xy, rays, t_ground, boxes, num_static, grid)
     colour = _shade(weather_row, cam_xy, rays, hits, boxes)
     h, wd = OUT_H * supersample, OUT_W * supersample
-    colour = colour.reshape(3, h, wd)
+    colour = _unstrip(colour, supersample) if cull else colour.reshape(3, h, wd)
     if supersample > 1:
         colour = colour.reshape(3, OUT_H, supersample, OUT_W, supersample).mean((2, 4))
     colour = _rain(colour, weather_lib.param(weather_row, "rain"), step)
     return jnp.transpose((jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8), (1, 2, 0))
 
 
-def classes(world, town, cam_xy, cam_yaw, boxes, num_static=K_STATIC):
+def classes(world, town, cam_xy, cam_yaw, boxes, num_static=K_STATIC, cull=True):
     """The class map int32 [88, 200] of the frame `render` draws: CLASSES indices, per pixel.
 
     Each pixel's class is that of what render's ray through it meets first
     (a box's kind, the ground's class, or the sky), from the same `_hits`.
     Arguments as for `render` (one ray per pixel, as render's supersample=1).
     """
-    rays = _world_rays(cam_yaw, 1)
-    hits = _hits(world, town, cam_xy, rays, _ground_distance(1), boxes, num_static)
+    rays, t_ground, grid = _camera_grid(cam_yaw, 1, cull)
+    hits = _hits(world, town, cam_xy, rays, t_ground, boxes, num_static, grid)
     hit_box, _, sky = _nearest(hits)
     box_class = jnp.asarray(_BOX_CLASS)[jnp.take(boxes.kind, hits.box)]
     cls = jnp.where(hit_box, box_class, jnp.asarray(_GROUND_CLASS)[hits.ground])
-    return jnp.where(sky, CLASS_SKY, cls).reshape(OUT_H, OUT_W)
+    cls = jnp.where(sky, CLASS_SKY, cls)
+    return _unstrip(cls, 1) if cull else cls.reshape(OUT_H, OUT_W)
+
+
+def _camera_grid(cam_yaw, supersample, cull):
+    """(world rays, their ground distances, `_hits`'s grid) of the camera's pixels.
+
+    cull: in strip order, traced strip by strip; else row by row, every ray against every box.
+    """
+    rays = _world_rays(cam_yaw, supersample, strips=cull)
+    t_ground = _ground_distance(supersample, strips=cull)
+    return rays, t_ground, (cam_yaw, supersample) if cull else None
 
 
 def render_camera(world, town, weather_row, cam_xy, cam_yaw, boxes, rows, cols, num_static=K_STATIC):
@@ -440,11 +613,20 @@ class _Hits(NamedTuple):
     j: jax.Array
 
 
-def _hits(world, town, cam_xy, rays, t_ground, boxes, num_static):
-    """The _Hits of world rays (dx, dy, dz) [P] from the camera at cam_xy; t_ground [P] as in _Hits."""
+def _hits(world, town, cam_xy, rays, t_ground, boxes, num_static, grid=None):
+    """The _Hits of world rays (dx, dy, dz) [P] from the camera at cam_xy; t_ground [P] as in _Hits.
+
+    grid: (cam_yaw, supersample) where the rays are `_world_rays(cam_yaw, supersample,
+    strips=True)`, which are traced strip by strip (`_trace_strips`, the same hits, in strip
+    order); None traces every ray against every box.
+    """
     dx, dy, dz = rays
     origin = (cam_xy[0], cam_xy[1], jnp.float32(CAMERA_UP))
-    t_box, idx, axis = _trace((dx, dy, dz), origin, boxes, min(num_static, boxes.count))
+    num_aligned = min(num_static, boxes.count)
+    if grid is None:
+        t_box, idx, axis = _trace((dx, dy, dz), origin, boxes, num_aligned)
+    else:
+        t_box, idx, axis = _trace_strips((dx, dy, dz), origin, boxes, num_aligned, *grid)
     t_ground = jnp.asarray(t_ground)
     tg = jnp.minimum(t_ground, 5e3)  # keeps far texel indices inside int32
     gx, gy = cam_xy[0] + tg * dx, cam_xy[1] + tg * dy
