@@ -115,6 +115,9 @@ def test_any_batch_size_jit_eager_and_vmap():
     np.testing.assert_allclose(eager, _reference(params, x, 1), rtol=1e-5, atol=1e-5)
     mapped = jax.vmap(lambda x: conv.conv(params, x, shape.stride, "onednn"))(x[:, None])
     np.testing.assert_allclose(mapped[:, 0], eager, rtol=1e-5, atol=1e-5)  # sequential under vmap
+    _, x0, g0 = conv.example_inputs(shape, jnp.float32, batch=0)
+    dp, dx = conv.step_fn("onednn", shape)(params, x0, g0)  # an empty batch: zero gradients
+    assert dx.shape == x0.shape and not np.any(dp["w"]) and not np.any(dp["b"])
 
 
 @needs_library

@@ -65,11 +65,14 @@ def _status(path):
     try:
         lib = ctypes.CDLL(str(path))
         handlers = {name: getattr(lib, symbol) for name, symbol in TARGETS.items()}
-        version_fn = lib.jaxdrive_onednn_version
+        version_fn, check_fn = lib.jaxdrive_onednn_version, lib.jaxdrive_onednn_check
     except (OSError, AttributeError) as e:
         return Status(False, f"{path} does not load: {e}", "", path)
-    version_fn.restype = ctypes.c_char_p
+    version_fn.restype = check_fn.restype = ctypes.c_char_p
     version = version_fn().decode()
+    problem = check_fn().decode()
+    if problem:
+        return Status(False, f"{path} (oneDNN {version}): {problem}", version, path)
     with _lock:
         if not _registered:
             for name, handler in handlers.items():
@@ -127,6 +130,8 @@ def backward_weights(x, g, kernel_hw, stride):
         jax.ShapeDtypeStruct((*kernel_hw, x.shape[3], o), jnp.float32),
         jax.ShapeDtypeStruct((o,), jnp.float32),
     )
+    if x.shape[0] == 0:  # an empty batch: nothing to sum (oneDNN is not asked)
+        return tuple(jnp.zeros(s.shape, s.dtype) for s in shapes)
     call = jax.ffi.ffi_call(TARGETS["bwd_weights"], shapes, vmap_method="sequential")
     return call(x, g, stride=np.int64(stride))
 

@@ -357,6 +357,22 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(jaxdrive_onednn_conv_bwd_weights, ConvBwdWeights,
                                   .Ret<ffi::Buffer<ffi::F32>>()
                                   .Attr<int64_t>("stride"));
 
+// "" when oneDNN can make its CPU engine here, else why not (the loader calls it once: a build
+// whose CPU engine needs a runtime that is missing then reports itself unavailable).
+extern "C" const char* jaxdrive_onednn_check() {
+  static const std::string result = [] {
+    try {
+      std::lock_guard<std::mutex> lock(Lock());
+      Engine();
+      Stream();
+      return std::string();
+    } catch (const std::exception& e) {
+      return std::string("oneDNN cannot make its CPU engine: ") + e.what();
+    }
+  }();
+  return result.c_str();
+}
+
 // The oneDNN version this library runs with, "major.minor.patch" (for the loader's report).
 extern "C" const char* jaxdrive_onednn_version() {
   static const std::string version = [] {
