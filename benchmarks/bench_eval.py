@@ -1,4 +1,5 @@
-"""Closed-loop evaluation speed: the paper's model (264 x 600) driving CoRL2017 episodes.
+"""Closed-loop evaluation speed: an experiment's model (the paper's, 264 x 600, unless
+`make bench ARGS=--experiment=NAME` names another) driving CoRL2017 episodes.
 
 A batch of 64 episodes of every task, both towns and all weathers (as `make
 eval` batches them) is driven for a fixed number of steps; frames/s after the
@@ -18,8 +19,9 @@ from jaxdrive import models
 from jaxdrive.evaluation import closed_loop, evaluate, suites
 
 
-def run(batch=64, steps=150, chunk=50):
-    config = paper.get_config()
+def run(config=None, batch=64, steps=150, chunk=50):
+    """config: the experiment to drive (its model and resolution); None is `paper`."""
+    config = config or paper.get_config()
     apply_fn, params = models.create(config, jax.random.PRNGKey(0))
     ids = suites.episode_ids(suites.get_suite("corl2017"))
     ids = ids[:: max(1, len(ids) // batch)][:batch]  # every task, town and weather
@@ -31,6 +33,7 @@ def run(batch=64, steps=150, chunk=50):
     inference = evaluate.bare_inference_rate(apply_fn, params, len(ids))
     steady = stats["steady_frames_per_s"]
     result = {
+        "image_hw": list(apply_fn.spec.image_hw),
         "episodes": len(ids),
         "tasks": sorted({i[0] for i in ids}),
         "towns": sorted({i[1] for i in ids}),

@@ -71,7 +71,8 @@ class JaxModel:
         apply_fn, params = models.create(config, jax.random.PRNGKey(config.seed))
         self.spec, self.params = apply_fn.spec, params
         raw = apply_fn.raw
-        tx = train_state.create_optimizer(config)
+        # The schedule's whole length (a warm-up schedule needs more than one step); Adam's cost is the same.
+        tx = train_state.create_optimizer(config, max(int(config.num_train_steps), 1))
         self.images = jnp.asarray(batch["images"])
         self.command = jnp.asarray(batch["command"])
         self.steer = jnp.asarray(batch["steer"])

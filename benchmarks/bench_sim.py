@@ -3,6 +3,8 @@
 Times, on whatever device JAX has (all jitted, compilation excluded):
 - render: `env.observe_batch` alone (88 x 200 frames), as the closed loop and the
   collector render; render_vmap: `env.observe` vmapped over the batch;
+  render_every_box: as render, with every ray traced against every box (no
+  culling; the same frames), for the culling's gain in the same run;
 - env: `env.step` driven by the expert, with traffic (navigation_dynamic, town1), no rendering;
 - collect: what the collector does per frame (expert + noise + observe + step);
 and estimates the time to collect 100,000 frames at the batch-64 collect rate.
@@ -81,6 +83,7 @@ def _bench(batch):
     for name, fn, args in (
         ("render_vmap", jax.jit(jax.vmap(lambda s: render_scan(s, env.observe))), (states,)),
         ("render", jax.jit(lambda s: render_scan(s, env.observe_batch)), (states,)),
+        ("render_every_box", jax.jit(lambda s: render_scan(s, _observe_batch_every_box)), (states,)),
         ("env", jax.jit(jax.vmap(env_scan)), (states,)),
         ("collect", jax.jit(collect_scan), (states, noises)),
     ):
@@ -89,6 +92,22 @@ def _bench(batch):
         key = "frames_per_s" if name != "env" else "steps_per_s"
         out[name] = {key: rate, "seconds_per_scan": dt, "compile_s": compile_s}
     return out
+
+
+def _observe_batch_every_box(states):
+    """`env.observe_batch` with every ray traced against every box (render's cull=False): same frames."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxdrive.sim import env, render, weather
+
+    def observe(state):
+        cam_xy, boxes = env._camera_and_boxes(state)
+        row = jnp.asarray(weather.TABLE)[state.scenario.weather]
+        town = state.scenario.town
+        return render.render(env._world(), town, row, cam_xy, state.heading, boxes, state.step, cull=False)
+
+    return jax.lax.map(observe, states, batch_size=env.CPU_RENDER_GROUP)
 
 
 def run():

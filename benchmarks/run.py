@@ -203,7 +203,7 @@ def main(argv=None):
         "roi": lambda: bench_model.roi_pool_op(bench_model._spec(config), args.batch),
         "input": lambda: importlib.import_module("benchmarks.bench_input").run(),
         "sim": lambda: importlib.import_module("benchmarks.bench_sim").run(),
-        "eval": lambda: importlib.import_module("benchmarks.bench_eval").run(),
+        "eval": lambda: importlib.import_module("benchmarks.bench_eval").run(config),
     }
     for name in PARTS:
         if name in args.only:
