@@ -72,7 +72,8 @@ class JaxModel:
         self.spec, self.params = apply_fn.spec, params
         raw = apply_fn.raw
         # The schedule's whole length (a warm-up schedule needs more than one step); Adam's cost is the same.
-        tx = train_state.create_optimizer(config, max(int(config.num_train_steps), 1))
+        total_steps = max(int(config.num_train_steps), 1)
+        tx = train_state.create_optimizer(config, total_steps)
         self.images = jnp.asarray(batch["images"])
         self.command = jnp.asarray(batch["command"])
         self.steer = jnp.asarray(batch["steer"])
@@ -99,7 +100,7 @@ class JaxModel:
         )  # fmt: skip
 
         # The project's own train_step: stored frames in, upsampled to 264 x 600 inside.
-        tstate = train_state.create_train_state(config, jax.random.PRNGKey(config.seed))
+        tstate = train_state.create_train_state(config, jax.random.PRNGKey(config.seed), total_steps)
         self.tstate = tstate
         self.frames_batch = {
             "frames": jnp.asarray(batch["frames"]),
@@ -227,7 +228,9 @@ def bf16_effect(config, batch):
 
 
 def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf16=True):
-    """Times JAX (float32, and bfloat16 if asked) and PyTorch; returns a dict of results."""
+    """Times JAX (float32 with the config's conv_impl, bfloat16 if asked, and the oneDNN
+    convolutions 'onednn' and, with bf16, 'onednn_bf16' where built) and PyTorch; returns a
+    dict of results."""
     import jax
 
     config = config.copy_and_resolve_references()
@@ -251,6 +254,19 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
         result["compile_s"]["jax_bfloat16"] = jax_bf16.compile_s
         fns["jax_bfloat16/infer"] = jax_bf16.run_infer
         fns["jax_bfloat16/train"] = jax_bf16.run_train
+    # The oneDNN convolutions (model.conv_impl, issue 18) beside the config's own, where built.
+    from jaxdrive.models import onednn
+
+    if onednn.available():
+        for impl in ("onednn", "onednn_bf16") if bf16 else ("onednn",):
+            c = config.copy_and_resolve_references()
+            c.model.conv_impl = impl
+            model = JaxModel(c, batch)
+            result["compile_s"][f"jax_{impl}"] = model.compile_s
+            fns[f"jax_{impl}/infer"] = model.run_infer
+            fns[f"jax_{impl}/train"] = model.run_train
+    else:
+        result["onednn"] = f"not timed: {onednn.reason()}"
     torch_model = None
     if with_torch:
         device = _torch_device()
@@ -283,13 +299,12 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
         result["timings"][name] = s
     if with_torch:
         result["ratio_vs_torch"] = {}
-        for kind in ("infer", "train"):
-            for dtype in ("float32", "bfloat16"):
-                name = f"jax_{dtype}/{kind}"
-                if name in times:
-                    result["ratio_vs_torch"][name] = timing.ratio_per_round(
-                        times[name], times[f"torch_float32/{kind}"], steps_per_round
-                    )
+        for name in times:
+            label, kind = name.split("/")
+            if label.startswith("jax_") and kind in ("infer", "train"):
+                result["ratio_vs_torch"][name] = timing.ratio_per_round(
+                    times[name], times[f"torch_float32/{kind}"], steps_per_round
+                )
     if bf16:
         result["bf16_effect"] = bf16_effect(config, batch)
     result["jax_device"] = jax.devices()[0].device_kind

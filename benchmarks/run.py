@@ -108,7 +108,7 @@ def table(summary):
     for name, t in (model.get("timings") or {}).items():
         ratio = _find(model, "ratio_vs_torch", name)
         gfs = t["gflop_per_s"]
-        p = peak16 if "bfloat16" in name else peak
+        p = peak16 if "bf16" in name or "bfloat16" in name else peak
         rows.append((
             f"model {name} (batch {model['batch_size']})",
             f"{t['images_per_s']:.1f} img/s (best {t['best_images_per_s']:.1f})",

@@ -43,8 +43,11 @@ class StaticRoIPool(nn.Module):
     def __init__(self, boxes_feature, feature_hw, output_size=(4, 4)):
         super().__init__()
         h, w = jax_roi.bin_edges(boxes_feature, feature_hw, output_size)
-        if (h[..., 1] <= h[..., 0]).any() or (w[..., 1] <= w[..., 0]).any():
-            raise ValueError("empty RoI bins are not supported by the static reference pool")
+        # As the JAX pool: an empty bin (small maps, e.g. 88 x 200 frames) reads one valid
+        # cell and is zeroed at the end.
+        empty = (h[:, :, None, 1] <= h[:, :, None, 0]) | (w[:, None, :, 1] <= w[:, None, :, 0])
+        self.empty = torch.as_tensor(empty.reshape(len(h), -1)) if empty.any() else None
+        h, w = jax_roi._nonempty(h, feature_hw[0]), jax_roi._nonempty(w, feature_hw[1])
         r, bins_h, bins_w = len(h), output_size[0], output_size[1]
         w_ranges, w_index = np.unique(w.reshape(-1, 2), axis=0, return_inverse=True)
         self.n_cols = len(w_ranges)
@@ -94,7 +97,10 @@ class StaticRoIPool(nn.Module):
         cols = self._range_max(x, self.w_plan, along_w=True)  # [B, C, H, Qw]
         pooled = self._range_max(cols, self.h_plan, along_w=False)  # [B, C, R * bins]
         r, bins = self.shape
-        return pooled.reshape(batch, channels, r, bins).permute(0, 2, 3, 1).reshape(batch, r, -1)
+        pooled = pooled.reshape(batch, channels, r, bins)
+        if self.empty is not None:
+            pooled = pooled.masked_fill(self.empty.to(x.device), 0.0)
+        return pooled.permute(0, 2, 3, 1).reshape(batch, r, -1)
 
 
 class StackedDense(nn.Module):

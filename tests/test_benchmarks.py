@@ -25,19 +25,26 @@ def test_op_spans_pair_each_op_with_its_end_event():
     assert profile_step.category("transpose_copy_fusion.12") == "transpose / copy"
 
 
-def test_torch_reference_pool_equals_the_jax_pool():
+@pytest.mark.parametrize("image_hw", [(264, 600), (88, 200)])
+def test_torch_reference_pool_equals_the_jax_pool(image_hw):
+    # 88 x 200 gives a 4 x 18 map on which 22 bins are empty (zero in both pools).
     torch = pytest.importorskip("torch", reason="the PyTorch reference needs the optional 'bench' group")
     import jax
     import jax.numpy as jnp
 
     from benchmarks import torch_reference
+    from experiments import paper
+    from jaxdrive import models
     from jaxdrive.models import roi
 
-    boxes = roi.roi_grid((26, 68))
+    model_config = paper.get_config().model
+    model_config.image_hw = image_hw
+    spec = models.spec_from_config(model_config)
+    boxes, feature_hw = spec.boxes_feature, spec.feature_hw
     rng = np.random.default_rng(0)
-    x = rng.standard_normal((2, 26, 68, 5)).astype(np.float32)
+    x = rng.standard_normal((2, *feature_hw, 5)).astype(np.float32)
     want = np.asarray(roi.roi_max_pool(jnp.asarray(x), boxes)).reshape(2, len(boxes), -1)
-    pool = torch_reference.StaticRoIPool(boxes, (26, 68))
+    pool = torch_reference.StaticRoIPool(boxes, feature_hw)
     xt = torch.from_numpy(x).permute(0, 3, 1, 2).contiguous(memory_format=torch.channels_last)
     with torch.no_grad():
         np.testing.assert_array_equal(pool(xt).numpy(), want)
