@@ -14,10 +14,9 @@ import numpy as np
 import pytest
 from jax import lax
 
-from jaxdrive import losses, train
 from jaxdrive.data import corl2017
 from jaxdrive.models import backbone, conv, onednn
-from jaxdrive.train_state import create_train_state
+from tests import test_conv
 
 needs_library = pytest.mark.skipif(
     not onednn.available(), reason=f"oneDNN conv library unavailable: {onednn.reason()}"
@@ -168,24 +167,6 @@ def test_a_file_that_is_not_the_library_does_not_load(tmp_path):
     assert not status.available and "does not load" in status.reason
 
 
-def _train(config, batch, steps):
-    """(loss per step, all parameters' total update, flattened; the first step's gradients)."""
-    state = create_train_state(config, jax.random.PRNGKey(0))
-    key = jax.random.PRNGKey(1)
-    images, commands = losses.batch_to_model_inputs(config, batch, jax.random.fold_in(key, 0))
-    first_grads = jax.jit(
-        jax.grad(lambda p: losses.steer_loss(state.apply_fn.raw(p, images, commands), batch["steer"]))
-    )(state.params)
-    start = jax.tree.map(np.asarray, state.params)
-    step = jax.jit(functools.partial(train.train_step, config), donate_argnums=0)
-    step_losses = []
-    for _ in range(steps):
-        state, metrics = step(state, batch, key)
-        step_losses.append(float(metrics["loss"]))
-    update = jax.tree.map(lambda a, b: np.asarray(a) - b, state.params, start)
-    return np.asarray(step_losses), np.concatenate([u.ravel() for u in jax.tree.leaves(update)]), first_grads
-
-
 @needs_library
 def test_train_steps_under_onednn_match_xla(smoke_config, corl2017_folder):
     rgb, targets = corl2017.read_file(sorted(Path(corl2017_folder).glob("*.h5"))[0])
@@ -195,9 +176,9 @@ def test_train_steps_under_onednn_match_xla(smoke_config, corl2017_folder):
         "command": jnp.asarray(targets[:8, corl2017.COLUMN["command"]].astype(np.int32)),
     }
     steps = 10
-    want_losses, want_update, want_grads = _train(smoke_config, batch, steps)
+    want_losses, want_update, want_grads = test_conv._train(smoke_config, batch, steps)
     smoke_config.model.conv_impl = "onednn"
-    step_losses, update, grads = _train(smoke_config, batch, steps)
+    step_losses, update, grads = test_conv._train(smoke_config, batch, steps)
     # One step from the same state: the whole model's gradients, as exact as each conv.
     for g, g0 in zip(jax.tree.leaves(grads), jax.tree.leaves(want_grads), strict=True):
         assert _relative(g, g0) < 1e-5

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from jaxdrive.sim import env, expert, render, scenarios, weather, world
+from tests.sim import test_classes
 
 FRAMES = 24  # poses per town
 
@@ -38,24 +39,12 @@ def _states(town, seed):
         position=position, heading=heading, scenario=states.scenario.replace(weather=weather_index)
     )
     ahead = jnp.asarray(rng.uniform(0, 10, FRAMES), jnp.float32).at[half].set(render.CAMERA_FORWARD)
-    parked = jax.jit(jax.vmap(_park_vehicle))(states, ahead)
+    parked = jax.jit(jax.vmap(test_classes.with_vehicle_ahead))(states, ahead)
     return jax.tree.map(lambda p, s: jnp.where(_rows(jnp.arange(FRAMES) >= half, p), p, s), parked, states)
 
 
 def _rows(mask, x):
     return mask.reshape(mask.shape + (1,) * (x.ndim - 1))
-
-
-def _park_vehicle(state, distance):
-    """Vehicle 0 parked `distance` m ahead of the car's centre, facing the same way."""
-    sc = state.scenario
-    heading = jnp.stack([jnp.cos(state.heading), jnp.sin(state.heading)])
-    along = distance + jnp.arange(sc.vehicle_path.shape[1], dtype=jnp.float32)
-    path = state.position + along[:, None] * heading
-    sc = sc.replace(
-        vehicle_path=sc.vehicle_path.at[0].set(path), vehicle_active=sc.vehicle_active.at[0].set(True)
-    )
-    return state.replace(scenario=sc, vehicle_s=state.vehicle_s.at[0].set(0.0))
 
 
 def _frame_and_hits(state, cull, supersample):
