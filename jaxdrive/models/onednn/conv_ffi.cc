@@ -120,6 +120,14 @@ struct WeightsLayout {
                       : dnnl::reorder(dnnl::reorder::primitive_desc(Engine(), inner_md, Engine(), user_md));
     }
   }
+
+  // The user's weights at `data` as the primitive reads them (reordered into `buffer` if needed).
+  memory In(void* data) {
+    memory user_mem(user, Engine(), data);
+    if (!reorder) return user_mem;
+    prim.execute(Stream(), user_mem, buffer);
+    return buffer;
+  }
 };
 
 struct Forward {
@@ -256,11 +264,7 @@ ffi::Error ConvFwd(ffi::AnyBuffer x, ffi::AnyBuffer w, ffi::Buffer<ffi::F32> b,
     memory src(e.src, Engine(), x.untyped_data());
     memory bias(e.bias, Engine(), b.untyped_data());
     memory dst(e.dst, Engine(), y->untyped_data());
-    memory weights(e.weights.user, Engine(), w.untyped_data());
-    if (e.weights.reorder) {
-      e.weights.prim.execute(Stream(), weights, e.weights.buffer);
-      weights = e.weights.buffer;
-    }
+    memory weights = e.weights.In(w.untyped_data());
     e.prim.execute(Stream(), {{DNNL_ARG_SRC, src},
                               {DNNL_ARG_WEIGHTS, weights},
                               {DNNL_ARG_BIAS, bias},
@@ -289,11 +293,7 @@ ffi::Error ConvBwdData(ffi::AnyBuffer gy, ffi::AnyBuffer w, ffi::Result<ffi::Any
     BackwardData& e = Cached(cache, MakeKey(1, g, args.g_dt, args.w, args.dx), [&] { return BuildBackwardData(args); });
     memory diff_dst(e.diff_dst, Engine(), gy.untyped_data());
     memory diff_src(e.diff_src, Engine(), dx->untyped_data());
-    memory weights(e.weights.user, Engine(), w.untyped_data());
-    if (e.weights.reorder) {
-      e.weights.prim.execute(Stream(), weights, e.weights.buffer);
-      weights = e.weights.buffer;
-    }
+    memory weights = e.weights.In(w.untyped_data());
     e.prim.execute(Stream(), {{DNNL_ARG_DIFF_DST, diff_dst},
                               {DNNL_ARG_WEIGHTS, weights},
                               {DNNL_ARG_DIFF_SRC, diff_src}});
