@@ -58,6 +58,9 @@ def _bench(batch):
     # Drive a little first, so the frames and the traffic are typical.
     states, _ = jax.jit(jax.vmap(lambda s: env.rollout(expert.policy, s, 30)))(states)
 
+    def every_box(s):  # the full trace, no culling: the same frames
+        return env.observe_batch(s, cull=False)
+
     def render_scan(s, observe):
         # observe: env.observe (vmapped over the batch outside) or env.observe_batch (the
         # batch at once, as the closed loop and the collector render it).
@@ -83,7 +86,7 @@ def _bench(batch):
     for name, fn, args in (
         ("render_vmap", jax.jit(jax.vmap(lambda s: render_scan(s, env.observe))), (states,)),
         ("render", jax.jit(lambda s: render_scan(s, env.observe_batch)), (states,)),
-        ("render_every_box", jax.jit(lambda s: render_scan(s, _observe_batch_every_box)), (states,)),
+        ("render_every_box", jax.jit(lambda s: render_scan(s, every_box)), (states,)),
         ("env", jax.jit(jax.vmap(env_scan)), (states,)),
         ("collect", jax.jit(collect_scan), (states, noises)),
     ):
@@ -92,22 +95,6 @@ def _bench(batch):
         key = "frames_per_s" if name != "env" else "steps_per_s"
         out[name] = {key: rate, "seconds_per_scan": dt, "compile_s": compile_s}
     return out
-
-
-def _observe_batch_every_box(states):
-    """`env.observe_batch` with every ray traced against every box (render's cull=False): same frames."""
-    import jax
-    import jax.numpy as jnp
-
-    from jaxdrive.sim import env, render, weather
-
-    def observe(state):
-        cam_xy, boxes = env._camera_and_boxes(state)
-        row = jnp.asarray(weather.TABLE)[state.scenario.weather]
-        town = state.scenario.town
-        return render.render(env._world(), town, row, cam_xy, state.heading, boxes, state.step, cull=False)
-
-    return jax.lax.map(observe, states, batch_size=env.CPU_RENDER_GROUP)
 
 
 def run():

@@ -432,12 +432,17 @@ def _camera_and_boxes(state):
     return cam_xy, boxes
 
 
-def observe(state, supersample=1):
-    """The camera frame uint8 [88, 200, 3] (the CoRL2017 crop) of the state."""
+def observe(state, supersample=1, cull=True):
+    """The camera frame uint8 [88, 200, 3] (the CoRL2017 crop) of the state.
+
+    cull=False traces every ray against every box (render.render's full trace): the same frame.
+    """
     sc = state.scenario
     cam_xy, boxes = _camera_and_boxes(state)
     row = jnp.asarray(weather_lib.TABLE)[sc.weather]
-    return render.render(_world(), sc.town, row, cam_xy, state.heading, boxes, state.step, supersample)
+    return render.render(
+        _world(), sc.town, row, cam_xy, state.heading, boxes, state.step, supersample, cull=cull
+    )
 
 
 def observe_classes(state):
@@ -450,7 +455,7 @@ def observe_classes(state):
 CPU_RENDER_GROUP = 4
 
 
-def observe_batch(states, supersample=1):
+def observe_batch(states, supersample=1, cull=True):
     """Frames uint8 [B, 88, 200, 3] of a batch of states: `observe` over the batch.
 
     On one CPU device the batch is rendered CPU_RENDER_GROUP frames at a time
@@ -458,7 +463,7 @@ def observe_batch(states, supersample=1):
     cache: x1.3-1.5 over one `vmap` of the whole batch at batch 64. Elsewhere
     (GPUs, a batch sharded over devices) it is the plain `vmap`. Same frames.
     """
-    observe_one = functools.partial(observe, supersample=supersample)
+    observe_one = functools.partial(observe, supersample=supersample, cull=cull)
     if jax.default_backend() == "cpu" and jax.device_count() == 1:
         return jax.lax.map(observe_one, states, batch_size=CPU_RENDER_GROUP)
     return jax.vmap(observe_one)(states)

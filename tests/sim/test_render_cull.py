@@ -50,10 +50,7 @@ def _rows(mask, x):
 def _frame_and_hits(state, cull, supersample):
     sc = state.scenario
     cam_xy, boxes = env._camera_and_boxes(state)
-    row = jnp.asarray(weather.TABLE)[sc.weather]
-    frame = render.render(
-        env._world(), sc.town, row, cam_xy, state.heading, boxes, state.step, supersample, cull=cull
-    )
+    frame = env.observe(state, supersample, cull=cull)
     rays, t_ground, grid = render._camera_grid(state.heading, supersample, cull)
     hits = render._hits(env._world(), sc.town, cam_xy, rays, t_ground, boxes, render.K_STATIC, grid)
     h, w = render.OUT_H * supersample, render.OUT_W * supersample
