@@ -3,9 +3,13 @@
 Both frameworks get the same batch (paper resolution, batch 64 by default),
 the same parameters (copied from JAX into PyTorch) and the same work: an
 inference pass (steer and attention), or a training step (forward, MSE through
-the command's head, backward, Adam). They are timed alternately in one process
+the command's head, backward, Adam). They are timed alternately
 (`timing.interleaved`), so load from other users of the machine hits both;
-the ratios are medians over rounds.
+the ratios are medians over rounds. PyTorch runs in a process of its own
+(`TorchProcess`), as a user runs it: in one process the two frameworks'
+thread pools (two OpenMP runtimes and XLA's) spin on the same two cores after
+each other's work, which measured here slowed JAX's oneDNN train step from
+43.7 to 32.5 images/s and PyTorch's from 35.9 to 29.0 (264 x 600, batch 64).
 """
 
 import functools
@@ -179,6 +183,73 @@ class TorchModel:
         return loss
 
 
+class TorchProcess:
+    """`TorchModel` in a child process (spawned), driven call by call over a pipe.
+
+    run_infer() / run_train() block until the child's call is done, so the
+    parent times them as it times JAX's; while one side runs, the other waits
+    on the pipe with its threads asleep.
+    """
+
+    def __init__(self, spec, params, batch, learning_rate, device="cpu"):
+        import multiprocessing
+
+        import jax
+
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        params = jax.tree.map(np.asarray, params)
+        self._proc = ctx.Process(
+            target=_torch_worker, args=(child, spec, params, batch, learning_rate, device), daemon=True
+        )
+        self._proc.start()
+        child.close()
+        info = self._receive()
+        self.compile_s, self.initial_steer = info["compile_s"], info["initial_steer"]
+        self.version, self.threads = info["version"], info["threads"]
+
+    def _receive(self):
+        while not self._conn.poll(1.0):
+            if not self._proc.is_alive():
+                raise RuntimeError(f"the PyTorch reference process died (exit code {self._proc.exitcode})")
+        reply = self._conn.recv()
+        if isinstance(reply, BaseException):
+            raise RuntimeError(f"the PyTorch reference process failed: {reply!r}") from reply
+        return reply
+
+    def _call(self, what):
+        self._conn.send(what)
+        return self._receive()
+
+    def run_infer(self):
+        return self._call("infer")
+
+    def run_train(self):
+        return self._call("train")
+
+    def close(self):
+        if self._proc.is_alive():
+            self._conn.send("stop")
+            self._proc.join(timeout=30)
+
+
+def _torch_worker(conn, spec, params, batch, learning_rate, device):
+    try:
+        model = TorchModel(spec, params, batch, learning_rate, device)
+        conn.send({
+            "compile_s": model.compile_s,
+            "initial_steer": model.initial_steer,
+            "version": model.torch.__version__,
+            "threads": model.torch.get_num_threads(),
+        })  # fmt: skip
+        calls = {"infer": model.run_infer, "train": model.run_train}
+        while (what := conn.recv()) != "stop":
+            calls[what]()
+            conn.send(None)
+    except Exception as e:  # noqa: BLE001 - reported to the parent, which raises it
+        conn.send(e)
+
+
 def _torch_device():
     import jax
     import torch
@@ -270,11 +341,12 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
     torch_model = None
     if with_torch:
         device = _torch_device()
-        torch_model = TorchModel(jax_fp32.spec, jax_fp32.params, batch, config.learning_rate, device)
+        torch_model = TorchProcess(jax_fp32.spec, jax_fp32.params, batch, config.learning_rate, device)
         result["compile_s"]["torch_float32"] = torch_model.compile_s
         result["torch"] = {
-            "version": torch_model.torch.__version__,
-            "threads": torch_model.torch.get_num_threads(),
+            "version": torch_model.version,
+            "threads": torch_model.threads,
+            "process": "its own (spawned), alternated with JAX's",
             "device": device,
             "max_abs_steer_diff_vs_jax": agreement(jax_fp32, torch_model),
         }
@@ -288,6 +360,8 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
     for kind in ("infer", "train"):
         group = {k: v for k, v in fns.items() if k.split("/")[1].startswith(kind)}
         times.update(timing.interleaved(group, rounds, steps_per_round))
+    if torch_model is not None:
+        torch_model.close()
     result["timings"] = {}
     for name, secs in times.items():
         s = timing.summary(secs, batch_size)

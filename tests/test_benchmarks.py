@@ -52,3 +52,25 @@ def test_torch_reference_pool_equals_the_jax_pool(image_hw):
     (pool(xt) ** 2).sum().backward()
     grad = jax.grad(lambda a: (roi.roi_max_pool(a, boxes) ** 2).sum())(jnp.asarray(x))
     np.testing.assert_allclose(xt.grad.permute(0, 2, 3, 1).numpy(), np.asarray(grad), rtol=1e-5, atol=1e-5)
+
+
+def test_torch_process_runs_the_reference_apart_and_agrees_with_jax():
+    # The bench's PyTorch peer runs in its own process; same parameters, same steer as JAX.
+    pytest.importorskip("torch", reason="the PyTorch reference needs the optional 'bench' group")
+    import os
+
+    from benchmarks import bench_model
+    from experiments import smoke
+
+    config = smoke.get_config()
+    batch = bench_model.make_batch(bench_model._spec(config), 2)
+    jax_model = bench_model.JaxModel(config, batch)
+    peer = bench_model.TorchProcess(jax_model.spec, jax_model.params, batch, config.learning_rate)
+    try:
+        assert peer.threads >= 1 and peer.version.startswith("2.")
+        assert bench_model.agreement(jax_model, peer) < 1e-4
+        assert peer.run_train() is None and peer.run_infer() is None  # calls block until done
+        assert peer._proc.pid != os.getpid()
+    finally:
+        peer.close()
+    assert not peer._proc.is_alive()

@@ -68,6 +68,38 @@ def test_fp32_matches_xla_conv(hw, layer):
     assert max(errors.values()) < 1e-5, errors
 
 
+def _fused_and_apart(name, shape, params, x, g):
+    """(value, param grads, input grad) of conv_relu under `name`, and of jax.nn.relu after its conv."""
+    fused = functools.partial(_value_and_vjp, lambda p, x: conv.conv_relu(p, x, shape.stride, name))
+    apart = functools.partial(_value_and_vjp, lambda p, x: jax.nn.relu(conv.conv(p, x, shape.stride, name)))
+    return jax.jit(fused)(params, x, g), jax.jit(apart)(params, x, g)
+
+
+@needs_library
+@pytest.mark.parametrize(("hw", "layer"), LAYERS, ids=IDS)
+def test_fused_relu_is_relu_of_the_conv(hw, layer):
+    """conv_relu under onednn (the ReLU as a post-op) against jax.nn.relu of the same oneDNN conv."""
+    shape = backbone.layer_shapes(hw)[layer]
+    params, x, g = conv.example_inputs(shape, jnp.float32, batch=2, seed=layer)
+    (y, dp, dx), (y0, dp0, dx0) = _fused_and_apart("onednn", shape, params, x, g)
+    assert float(jnp.mean(y0 > 0)) > 0.2 and float(jnp.mean(y0 == 0)) > 0.2  # the ReLU does cut
+    np.testing.assert_array_equal(y, y0)  # the same sums, clipped in the primitive
+    for got, want in ((dx, dx0), (dp["w"], dp0["w"]), (dp["b"], dp0["b"])):
+        assert _relative(got, want) < 1e-6
+
+
+@needs_library
+@pytest.mark.parametrize(("name", "dtype"), [("onednn", jnp.bfloat16), ("onednn_bf16", jnp.float32)])
+def test_fused_relu_in_bf16(name, dtype):
+    """The bf16 model (mask inside oneDNN, in bf16) and onednn_bf16 on f32 (mask by XLA, then rounded)."""
+    shape = backbone.layer_shapes((88, 200))[1]
+    params, x, g = conv.example_inputs(shape, dtype, batch=2, seed=1)
+    (y, dp, dx), (y0, dp0, dx0) = _fused_and_apart(name, shape, params, x, g)
+    assert y.dtype == dx.dtype == dtype and dp["w"].dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(y, np.float32), np.asarray(y0, np.float32))
+    assert _relative(dx, dx0) < 1e-6 and _relative(dp["w"], dp0["w"]) < 1e-6
+
+
 @needs_library
 @pytest.mark.parametrize(("hw", "layer"), LAYERS, ids=IDS)
 def test_bf16_within_its_tolerance(hw, layer):

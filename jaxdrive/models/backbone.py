@@ -56,5 +56,5 @@ def apply(params, images, conv_impl=None):
     x = images
     conv_impl = conv_impl or ("xla",) * len(LAYERS)
     for p, (_, stride, _), name in zip(params, LAYERS, conv_impl, strict=False):
-        x = jax.nn.relu(conv.conv(p, x, stride, name))
+        x = conv.conv_relu(p, x, stride, name)
     return x

@@ -107,6 +107,20 @@ def conv(params, x, stride, algorithm="xla"):
     return _KERNELS[algorithm](x, w, stride) + params["b"].astype(x.dtype)
 
 
+def conv_relu(params, x, stride, algorithm="xla"):
+    """relu(conv(params, x, stride, algorithm)): a backbone layer.
+
+    The oneDNN algorithms fuse the ReLU into the convolution primitive (a
+    post-op), saving one pass over the activation forward; the others apply
+    `jax.nn.relu` after the conv, which XLA fuses where it can. Same values
+    and gradients either way.
+    """
+    if algorithm in ONEDNN:
+        compute_dtype = jnp.bfloat16 if algorithm == "onednn_bf16" else None
+        return onednn.conv(x, params["w"], params["b"], stride, compute_dtype, relu=True)
+    return jax.nn.relu(conv(params, x, stride, algorithm))
+
+
 # Winograd F(m, 3) (Lavin & Gray 2016): Y = A^T [(G g G^T) * (B^T d B)] A per
 # (m+2) x (m+2) input tile d, m x m output tile; F(2, 3) here.
 _F23 = {

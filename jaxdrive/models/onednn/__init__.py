@@ -1,7 +1,8 @@
 """oneDNN convolutions as XLA FFI custom calls: conv_impl 'onednn' and 'onednn_bf16' (issue 18).
 
-`conv_ffi.cc` holds three FFI handlers (forward with bias, backward data,
-backward weights + bias) for the backbone's VALID NHWC/HWIO convs; `build.py`
+`conv_ffi.cc` holds four FFI handlers (forward with bias and an optional fused
+ReLU, backward data, backward weights + bias, and the same behind ReLU's
+backward) for the backbone's VALID NHWC/HWIO convs; `build.py`
 compiles it into `_conv_ffi.so` beside this file on `make install`. This module
 loads that library (or $JAXDRIVE_ONEDNN_LIB), registers the handlers as XLA
 CPU custom-call targets, and wraps them in one `jax.custom_vjp` (`conv`).
@@ -31,6 +32,7 @@ TARGETS = {
     "fwd": "jaxdrive_onednn_conv_fwd",
     "bwd_data": "jaxdrive_onednn_conv_bwd_data",
     "bwd_weights": "jaxdrive_onednn_conv_bwd_weights",
+    "relu_bwd_weights": "jaxdrive_onednn_conv_relu_bwd_weights",
 }
 
 _lock = threading.Lock()
@@ -104,14 +106,17 @@ def _out_hw(in_hw, kernel_hw, stride):
     return tuple((i - k) // stride + 1 for i, k in zip(in_hw, kernel_hw, strict=True))
 
 
-def forward(x, w, b, stride, out_dtype):
-    """VALID conv of NHWC x with HWIO w, stride `stride`, plus f32 bias b; y in out_dtype."""
+def forward(x, w, b, stride, out_dtype, relu=False):
+    """VALID conv of NHWC x with HWIO w, stride `stride`, plus f32 bias b; y in out_dtype.
+
+    relu: max(y, 0) as oneDNN's post-op, on the f32 sums (no pass of its own).
+    """
     _require()  # registers the targets
     n, h, wd, _ = x.shape
     oh, ow = _out_hw((h, wd), w.shape[:2], stride)
     y = jax.ShapeDtypeStruct((n, oh, ow, w.shape[3]), out_dtype)
     call = jax.ffi.ffi_call(TARGETS["fwd"], y, vmap_method="sequential")
-    return call(x, w, b.astype(jnp.float32), stride=np.int64(stride))
+    return call(x, w, b.astype(jnp.float32), stride=np.int64(stride), relu=np.int64(bool(relu)))
 
 
 def backward_data(g, w, in_hw, stride, out_dtype):
@@ -136,34 +141,62 @@ def backward_weights(x, g, kernel_hw, stride):
     return call(x, g, stride=np.int64(stride))
 
 
-def conv(x, w, b, stride, compute_dtype=None):
+def relu_backward_weights(x, g, y, kernel_hw, stride):
+    """The backward of y = relu(conv(x) + b) up to the conv's input: (dw f32, db f32, gz).
+
+    gz = g where y > 0, else 0 (ReLU's gradient, computed by oneDNN under the
+    same lock as the conv), the output gradient for `backward_data`. g and y in
+    one dtype.
+    """
+    _require()  # registers the targets
+    o = g.shape[3]
+    shapes = (
+        jax.ShapeDtypeStruct((*kernel_hw, x.shape[3], o), jnp.float32),
+        jax.ShapeDtypeStruct((o,), jnp.float32),
+        jax.ShapeDtypeStruct(g.shape, g.dtype),
+    )
+    if x.shape[0] == 0:
+        return tuple(jnp.zeros(s.shape, s.dtype) for s in shapes)
+    call = jax.ffi.ffi_call(TARGETS["relu_bwd_weights"], shapes, vmap_method="sequential")
+    return call(x, g, y.astype(g.dtype), stride=np.int64(stride))
+
+
+def conv(x, w, b, stride, compute_dtype=None, relu=False):
     """VALID conv of NHWC x with HWIO w plus bias b, by oneDNN; differentiable (custom_vjp).
 
     compute_dtype: the operands' dtype inside oneDNN (None: x's). bfloat16 with
     f32 x is 'onednn_bf16': x, w and the output gradient rounded to bf16, sums
     in f32, outputs and gradients in x's / w's / b's dtypes.
+    relu: return relu(conv + b), the ReLU fused into the forward primitive; its
+    gradient is `jax.nn.relu`'s (the output gradient where the output is > 0).
     """
     _require()
     compute_dtype = jnp.dtype(compute_dtype or x.dtype)
-    return _conv(x, w, b, int(stride), compute_dtype)
+    return _conv(x, w, b, int(stride), compute_dtype, bool(relu))
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
-def _conv(x, w, b, stride, compute_dtype):
-    return forward(x.astype(compute_dtype), w.astype(compute_dtype), b, stride, x.dtype)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5))
+def _conv(x, w, b, stride, compute_dtype, relu):
+    return forward(x.astype(compute_dtype), w.astype(compute_dtype), b, stride, x.dtype, relu)
 
 
-def _conv_fwd(x, w, b, stride, compute_dtype):
+def _conv_fwd(x, w, b, stride, compute_dtype, relu):
     xc = x.astype(compute_dtype)
-    y = forward(xc, w.astype(compute_dtype), b, stride, x.dtype)
-    return y, (xc, w, b)
+    y = forward(xc, w.astype(compute_dtype), b, stride, x.dtype, relu)
+    return y, (xc, w, b, y if relu else None)
 
 
-def _conv_bwd(stride, compute_dtype, residuals, g):
-    xc, w, b = residuals
-    gc = g.astype(compute_dtype)
+def _conv_bwd(stride, compute_dtype, relu, residuals, g):
+    xc, w, b, y = residuals
+    # relu(v) > 0 exactly where v > 0: the mask jax.nn.relu's gradient uses.
+    if relu and g.dtype == compute_dtype:  # the mask inside oneDNN's call, beside the weight gradient
+        dw, db, gc = relu_backward_weights(xc, g, y, w.shape[:2], stride)
+    else:
+        if relu:  # onednn_bf16 on an f32 model: mask in g's dtype, then round
+            g = jnp.where(y > 0, g, jnp.zeros_like(g))
+        gc = g.astype(compute_dtype)
+        dw, db = backward_weights(xc, gc, w.shape[:2], stride)
     dx = backward_data(gc, w.astype(compute_dtype), xc.shape[1:3], stride, g.dtype)  # g: x's dtype
-    dw, db = backward_weights(xc, gc, w.shape[:2], stride)
     return dx, dw.astype(w.dtype), db.astype(b.dtype)
 
 
