@@ -24,7 +24,9 @@ precision too):
   backward weights + bias) as XLA FFI custom calls (`jaxdrive.models.onednn`,
   a C++ library that `make install` builds). Operands in x's dtype, exact in
   fp32 like the others. Applies to every layer where the library loads and the
-  backend is the CPU, to none elsewhere.
+  backend is the CPU, to none elsewhere. In the backbone (`conv_relu`) it also
+  runs the layer's ReLU: a post-op of the forward primitive, and its gradient
+  mask inside the weight-gradient call.
 - `onednn_bf16` (in INEXACT, not in ALGORITHMS): the same with x, w and the
   output gradient rounded to bfloat16 (sums, outputs and gradients in fp32 for
   an fp32 model), so oneDNN runs its AMX bf16 kernels. Not exact: within
