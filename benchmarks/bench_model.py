@@ -329,13 +329,16 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
     from jaxdrive.models import onednn
 
     if onednn.available():
-        for impl in ("onednn", "onednn_bf16") if bf16 else ("onednn",):
+        # (name, conv_impl, roi_grad): 'onednn_argmax' adds the RoI pool's argmax gradient.
+        variants = [("onednn", "onednn", "autodiff"), ("onednn_argmax", "onednn", "argmax")]
+        variants += [("onednn_bf16", "onednn_bf16", "autodiff")] if bf16 else []
+        for name, impl, roi_grad in variants:
             c = config.copy_and_resolve_references()
-            c.model.conv_impl = impl
+            c.model.conv_impl, c.model.roi_grad = impl, roi_grad
             model = JaxModel(c, batch)
-            result["compile_s"][f"jax_{impl}"] = model.compile_s
-            fns[f"jax_{impl}/infer"] = model.run_infer
-            fns[f"jax_{impl}/train"] = model.run_train
+            result["compile_s"][f"jax_{name}"] = model.compile_s
+            fns[f"jax_{name}/infer"] = model.run_infer
+            fns[f"jax_{name}/train"] = model.run_train
     else:
         result["onednn"] = f"not timed: {onednn.reason()}"
     torch_model = None
@@ -402,8 +405,22 @@ def roi_pool_op(spec, batch_size=64, calls=20):
     x = jnp.asarray(np.random.default_rng(0).random((batch_size, h, w, 64), np.float32))
     boxes = spec.boxes_feature
     fwd = jax.jit(lambda f: roi.roi_max_pool(f, boxes, spec.pool_size))
-    bwd = jax.jit(jax.grad(lambda f: jnp.sum(roi.roi_max_pool(f, boxes, spec.pool_size) ** 2)))
-    timing.block(fwd(x)), timing.block(bwd(x))
-    tf = timing.summary(timing.time_calls(lambda: timing.block(fwd(x)), calls), 1)
-    tb = timing.summary(timing.time_calls(lambda: timing.block(bwd(x)), calls), 1)
-    return {"forward_ms": tf["median_s"] * 1e3, "forward_backward_ms": tb["median_s"] * 1e3}
+
+    def ms(fn):
+        timing.block(fn(x))
+        return timing.summary(timing.time_calls(lambda: timing.block(fn(x)), calls), 1)["median_s"] * 1e3
+
+    out = {"forward_ms": ms(fwd)}
+    for grad in roi.GRADS:  # forward + backward under each gradient rule
+        loss = functools.partial(_pool_loss, boxes=boxes, pool_size=spec.pool_size, grad=grad)
+        key = "forward_backward_ms" if grad == "autodiff" else f"forward_backward_{grad}_ms"
+        out[key] = ms(jax.jit(jax.grad(loss)))
+    return out
+
+
+def _pool_loss(features, boxes, pool_size, grad):
+    import jax.numpy as jnp
+
+    from jaxdrive.models import roi
+
+    return jnp.sum(roi.roi_max_pool(features, boxes, pool_size, grad) ** 2)

@@ -144,7 +144,8 @@ def table(summary):
     r = summary.get("roi")
     if r:
         rows.append((f"roi pool (batch {summary.get('batch')})", f"fwd {r['forward_ms']:.2f} ms",
-                     f"fwd+bwd {r['forward_backward_ms']:.2f} ms", ""))
+                     f"fwd+bwd {r['forward_backward_ms']:.2f} ms",
+                     f"argmax grad: fwd+bwd {r['forward_backward_argmax_ms']:.2f} ms"))
     mm = summary.get("matmul") or {}
     for k, v in mm.items():
         if isinstance(v, dict):

@@ -55,6 +55,10 @@ def get_config(arg=None):
     # Convolution algorithms (jaxdrive/models/conv.py): 'xla' (XLA's own), 'auto'
     # (measured once per shape, cached on disk), one algorithm, or one per layer.
     c.model.conv_impl = "xla"
+    # The RoI pool's gradient (jaxdrive/models/roi.py): 'autodiff' (of the max
+    # trees; a tie splits evenly) or 'argmax' (each bin's gradient to its one
+    # argmax cell, as torchvision; x1.4 faster pool backward at 264 x 600).
+    c.model.roi_grad = "autodiff"
 
     c.data = ml_collections.ConfigDict()
     # 'corl2017': a folder of CoRL2017 files (corl2017_dir); 'synthetic':

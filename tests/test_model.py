@@ -119,6 +119,7 @@ def test_wrong_image_shape_is_a_clear_error(smoke_config):
         ("box_types", (), "box_types is empty"),
         ("image_hw", (32, 32), "too small for the backbone"),
         ("compute_dtype", "float16", "compute_dtype"),
+        ("roi_grad", "fast", "config.model.roi_grad='fast'"),
     ],
 )
 def test_bad_model_config_is_a_clear_error(smoke_config, field, value, message):

@@ -1,6 +1,7 @@
 """The fixed RoI grid (SPEC §1) and RoI max pooling against a plain NumPy Fast R-CNN loop."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -112,11 +113,12 @@ def test_roi_max_pool_on_the_paper_grid():
     np.testing.assert_array_equal(got, reference_roi_pool(features, boxes))
 
 
-def test_roi_max_pool_gradient_reaches_each_bins_maximum():
+@pytest.mark.parametrize("grad_rule", roi.GRADS)
+def test_roi_max_pool_gradient_reaches_each_bins_maximum(grad_rule):
     rng = np.random.default_rng(4)
     features = rng.normal(size=(1, 9, 11, 2)).astype(np.float32)
     boxes = np.array([[0, 0, 10, 8], [2, 1, 6, 5]], np.float32)
-    grad = jax.grad(lambda f: roi.roi_max_pool(f, boxes, (2, 2)).sum())(features)
+    grad = jax.grad(lambda f: roi.roi_max_pool(f, boxes, (2, 2), grad_rule).sum())(features)
     h, w = roi.bin_edges(boxes, (9, 11), (2, 2))
     expected = np.zeros_like(features)
     for b in range(len(boxes)):
@@ -132,3 +134,41 @@ def test_traced_boxes_are_a_clear_error():
     features = np.zeros((1, 4, 4, 1), np.float32)
     with pytest.raises(TypeError, match="concrete"):
         jax.jit(roi.roi_max_pool)(features, np.zeros((1, 4), np.float32))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_argmax_gradient_equals_autodiff_where_maxima_are_unique(seed):
+    # Random boxes (some malformed, some off the map: empty bins) on random maps.
+    rng = np.random.default_rng(200 + seed)
+    features = rng.normal(size=(3, 26, 68, 5)).astype(np.float32)
+    x = rng.uniform(-6, 74, (30, 2))
+    y = rng.uniform(-4, 30, (30, 2))
+    boxes = np.stack([x.min(1), y.min(1), x.max(1), y.max(1)], 1).astype(np.float32)
+    boxes[:5, 2] = boxes[:5, 0] - 2
+    weights = rng.normal(size=(3, 30, 4, 4, 5)).astype(np.float32)
+
+    def value_and_grad(rule):
+        loss = lambda f: jnp.sum(roi.roi_max_pool(f, boxes, (4, 4), rule) * weights)  # noqa: E731
+        return jax.jit(jax.value_and_grad(loss))(features)
+
+    (v0, g0), (v1, g1) = value_and_grad("autodiff"), value_and_grad("argmax")
+    assert v0 == v1
+    g0, g1 = np.asarray(g0), np.asarray(g1)
+    assert np.count_nonzero(g0) > 100
+    np.testing.assert_allclose(g1, g0, rtol=0, atol=1e-5 * np.abs(g0).max())  # the sums' order differs
+
+
+def test_argmax_gradient_gives_a_tied_bin_to_one_cell():
+    features = np.zeros((1, 4, 4, 1), np.float32)
+    features[0, 1:3, 1:3, 0] = 2.0  # four cells share the bin's maximum
+    boxes = np.array([[0, 0, 3, 3]], np.float32)
+    split = np.asarray(jax.grad(lambda f: roi.roi_max_pool(f, boxes, (1, 1)).sum())(features))
+    one = np.asarray(jax.grad(lambda f: roi.roi_max_pool(f, boxes, (1, 1), "argmax").sum())(features))
+    assert split.sum() == one.sum() == 1.0
+    assert np.count_nonzero(split) == 4 and np.count_nonzero(one) == 1
+    assert features[np.nonzero(one)] == 2.0
+
+
+def test_unknown_grad_rule_is_a_clear_error():
+    with pytest.raises(ValueError, match="grad='fast'"):
+        roi.roi_max_pool(np.zeros((1, 4, 4, 1), np.float32), np.zeros((1, 4), np.float32), grad="fast")

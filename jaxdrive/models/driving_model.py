@@ -32,6 +32,7 @@ class ModelSpec:
     boxes_image: np.ndarray  # [R, 4] image pixels (x0, y0, x1, y1)
     boxes_feature: np.ndarray  # [R, 4] feature-map cells
     conv_impl: tuple = ("xla",) * len(backbone.LAYERS)  # a `conv.ALGORITHMS` name per layer
+    roi_grad: str = "autodiff"  # the RoI pool's gradient, one of `roi.GRADS`
 
     @property
     def num_regions(self):
@@ -64,6 +65,9 @@ def spec_from_config(model_config, measure_conv=True):
     conv_impl = conv.resolve(
         model_config.get("conv_impl", "xla"), backbone.layer_shapes(image_hw), dtype, measure_conv
     )
+    roi_grad = model_config.get("roi_grad", "autodiff")
+    if roi_grad not in roi.GRADS:
+        raise ValueError(f"config.model.roi_grad={roi_grad!r}: expected one of {roi.GRADS}")
     return ModelSpec(
         variant=variant,
         image_hw=image_hw,
@@ -75,6 +79,7 @@ def spec_from_config(model_config, measure_conv=True):
         boxes_image=boxes,
         boxes_feature=roi.image_to_feature_boxes(boxes, image_hw, feature_hw),
         conv_impl=conv_impl,
+        roi_grad=roi_grad,
     )
 
 
@@ -138,7 +143,7 @@ def apply_from_features(spec, params, features, commands, attention_override=Non
         head_in = jnp.broadcast_to(flat, (batch, n, flat.shape[-1]))
         alpha = None
     else:
-        pooled = roi.roi_max_pool(features, spec.boxes_feature, spec.pool_size)
+        pooled = roi.roi_max_pool(features, spec.boxes_feature, spec.pool_size, spec.roi_grad)
         regions = pooled.reshape(batch, spec.num_regions, -1)  # r_i: (bin_h, bin_w, C) flattened
         if region_mask is not None:
             regions = regions * region_mask.astype(regions.dtype)[..., None]
@@ -175,7 +180,7 @@ def region_terms(spec, params, images):
     if spec.variant == "no_attention":
         raise ValueError("the 'no_attention' variant has no regions")
     features = backbone_features(spec, params, images).astype(jnp.float32)
-    pooled = roi.roi_max_pool(features, spec.boxes_feature, spec.pool_size)
+    pooled = roi.roi_max_pool(features, spec.boxes_feature, spec.pool_size, spec.roi_grad)
     regions = pooled.reshape(features.shape[0], spec.num_regions, -1)
     r = spec.num_regions
     w = params["attention"]["w"]

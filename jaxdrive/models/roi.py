@@ -11,7 +11,16 @@ and the pool is static slices and gathers: a bin's max over a range [a, b) is
 max(M_k[a], M_k[b - 2^k]) with k = floor(log2(b - a)), where M_k holds maxima
 over windows of 2^k cells (a range-max query). Done along W, then along H;
 exact, because max is idempotent.
+
+Its gradient (`grad`, `model.roi_grad`): 'autodiff' differentiates those max
+trees (JAX's max splits a tie evenly); 'argmax' carries each window's argmax
+cell through the same trees in the forward pass and, backward, adds each bin's
+gradient to its one argmax cell (torchvision's and Fast R-CNN's rule), one
+scatter into the map instead of a pad and select per tree level: the same
+gradient where a bin's maximum is unique, x1.4 faster at 264 x 600.
 """
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -79,7 +88,10 @@ def image_to_feature_boxes(boxes, image_hw, feature_hw):
     return np.asarray(boxes, np.float32) * np.asarray([sx, sy, sx, sy], np.float32)
 
 
-def roi_max_pool(features, boxes, output_size=(4, 4)):
+GRADS = ("autodiff", "argmax")
+
+
+def roi_max_pool(features, boxes, output_size=(4, 4), grad="autodiff"):
     """Fast R-CNN RoI max pooling over fixed boxes.
 
     Args:
@@ -87,12 +99,40 @@ def roi_max_pool(features, boxes, output_size=(4, 4)):
       boxes: [R, 4] boxes (x0, y0, x1, y1) in feature-map cells (spatial_scale 1),
         concrete (a NumPy array): the bins are planned when tracing.
       output_size: (bins along H, bins along W).
+      grad: how the gradient is taken, one of GRADS (module docstring).
     Returns:
       [B, R, bins_h, bins_w, C]; 0 in bins that fall outside the map.
     """
     if isinstance(boxes, jax.core.Tracer):
         raise TypeError("roi_max_pool: boxes must be concrete (NumPy), not traced")
-    boxes = np.asarray(boxes, np.float32)
+    if grad not in GRADS:
+        raise ValueError(f"roi_max_pool: grad={grad!r}: expected one of {GRADS}")
+    plan = _Plan(np.asarray(boxes, np.float32), features.shape, tuple(output_size))
+    if grad == "autodiff":
+        return _pool(plan, features)[0]
+    return _pool_argmax(plan, features)
+
+
+class _Plan:
+    """The static bins of `boxes` on a map of `shape`: hashable, for custom_vjp."""
+
+    def __init__(self, boxes, shape, output_size):
+        self.boxes, self.shape, self.output_size = boxes, tuple(shape), output_size
+        self._key = (boxes.tobytes(), self.shape, output_size)
+
+    def __hash__(self):
+        return hash(self._key)
+
+    def __eq__(self, other):
+        return isinstance(other, _Plan) and self._key == other._key
+
+
+def _pool(plan, features, with_index=False):
+    """(pooled [B, R, bins_h, bins_w, C], argmax cell h * W + w [R * bins_h * bins_w, B, C] or None).
+
+    The argmax cell is -1 for an empty bin; among tied cells it is one of them.
+    """
+    boxes, output_size = plan.boxes, plan.output_size
     batch, height, width, channels = features.shape
     h_edges, w_edges = bin_edges(boxes, (height, width), output_size)
     r, bins_h, bins_w = len(boxes), output_size[0], output_size[1]
@@ -105,24 +145,60 @@ def roi_max_pool(features, boxes, output_size=(4, 4)):
 
     # The map as [H, W, B, C], so every gather moves whole [B, C] planes.
     x = jnp.transpose(features, (1, 2, 0, 3))
+    cell = None
+    if with_index:
+        cell = np.arange(height * width, dtype=np.int32).reshape(height, width, 1, 1)
+        cell = jnp.broadcast_to(jnp.asarray(cell), x.shape)
     # Along W, once per distinct column range: [H, Qw, B, C].
     w_ranges, w_index = np.unique(w_edges.reshape(-1, 2), axis=0, return_inverse=True)
     w_len = w_ranges[:, 1] - w_ranges[:, 0]
-    levels = _window_maxima(x, 1, int(np.floor(np.log2(w_len.max()))))
-    cols = _range_max(levels, w_ranges[:, 0], w_ranges[:, 1], axis=1)
+    levels = _window_maxima((x, cell), 1, int(np.floor(np.log2(w_len.max()))))
+    cols, cols_cell = _range_max(levels, w_ranges[:, 0], w_ranges[:, 1], axis=1)
 
     # Along H, per (box, bin_h, bin_w): rows of (box, bin_h) in column (box, bin_w).
     qw = np.broadcast_to(w_index.reshape(r, 1, bins_w), (r, bins_h, bins_w)).ravel()
     lo = np.broadcast_to(h_edges[:, :, None, 0], (r, bins_h, bins_w)).ravel()
     hi = np.broadcast_to(h_edges[:, :, None, 1], (r, bins_h, bins_w)).ravel()
-    levels = _window_maxima(cols, 0, int(np.floor(np.log2((hi - lo).max()))))
+    levels = _window_maxima((cols, cols_cell), 0, int(np.floor(np.log2((hi - lo).max()))))
     n_cols = cols.shape[1]
-    flat = [t.reshape(t.shape[0] * n_cols, batch, channels) for t in levels]
-    pooled = _range_max(flat, lo, hi, axis=0, stride=n_cols, offset=qw)
-    pooled = pooled.reshape(r, bins_h, bins_w, batch, channels)
+
+    def flat(t):
+        return None if t is None else t.reshape(t.shape[0] * n_cols, batch, channels)
+
+    levels = [(flat(v), flat(i)) for v, i in levels]
+    pooled, index = _range_max(levels, lo, hi, axis=0, stride=n_cols, offset=qw)
     if empty.any():
-        pooled = jnp.where(jnp.asarray(empty)[..., None, None], jnp.zeros((), pooled.dtype), pooled)
-    return jnp.transpose(pooled, (3, 0, 1, 2, 4))
+        where_empty = jnp.asarray(empty.reshape(-1))[:, None, None]
+        pooled = jnp.where(where_empty, jnp.zeros((), pooled.dtype), pooled)
+        if index is not None:
+            index = jnp.where(where_empty, -1, index)
+    pooled = pooled.reshape(r, bins_h, bins_w, batch, channels)
+    return jnp.transpose(pooled, (3, 0, 1, 2, 4)), index
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _pool_argmax(plan, features):
+    return _pool(plan, features)[0]
+
+
+def _pool_argmax_fwd(plan, features):
+    pooled, index = _pool(plan, features, with_index=True)
+    return pooled, index
+
+
+def _pool_argmax_bwd(plan, index, g):
+    """Each bin's gradient added to its argmax cell: one scatter into the NHWC map."""
+    batch, height, width, channels = plan.shape
+    g = jnp.transpose(g, (1, 2, 3, 0, 4)).reshape(index.shape)  # [bins, B, C], as `index`
+    b = jnp.arange(batch, dtype=jnp.int32)[None, :, None]
+    c = jnp.arange(channels, dtype=jnp.int32)[None, None, :]
+    size = batch * height * width * channels
+    target = jnp.where(index >= 0, (b * (height * width) + index) * channels + c, size)  # empty: dropped
+    grad = jnp.zeros(size, g.dtype).at[target.reshape(-1)].add(g.reshape(-1), mode="drop")
+    return (grad.reshape(plan.shape),)
+
+
+_pool_argmax.defvjp(_pool_argmax_fwd, _pool_argmax_bwd)
 
 
 def bin_edges(boxes, feature_hw, output_size=(4, 4)):
@@ -178,16 +254,29 @@ def _nonempty(edges, size):
     return np.stack([lo, np.maximum(edges[..., 1], lo + 1)], axis=-1)
 
 
+def _max(a, b):
+    """Elementwise max of (value, cell-or-None) pairs; a tie keeps a's cell."""
+    (va, ia), (vb, ib) = a, b
+    if ia is None:
+        return jnp.maximum(va, vb), None
+    keep = va >= vb
+    return jnp.where(keep, va, vb), jnp.where(keep, ia, ib)
+
+
 def _window_maxima(x, axis, max_level):
-    """[M_0, ..., M_L]: M_k[i] = max of x[i : i + 2^k] along `axis`, by static slices."""
+    """[M_0, ..., M_L]: M_k[i] = max of x[i : i + 2^k] along `axis`, by static slices.
+
+    x and each M_k are (value, argmax cell or None) pairs.
+    """
     levels = [x]
     for k in range(max_level):
         prev, step = levels[-1], 2**k
-        n = prev.shape[axis]
-        levels.append(
-            jnp.maximum(lax.slice_in_dim(prev, 0, n - step, axis=axis),
-                        lax.slice_in_dim(prev, step, n, axis=axis))
-        )  # fmt: skip
+        n = prev[0].shape[axis]
+
+        def part(lo, hi, prev=prev):
+            return tuple(None if t is None else lax.slice_in_dim(t, lo, hi, axis=axis) for t in prev)
+
+        levels.append(_max(part(0, n - step), part(step, n)))
     return levels
 
 
@@ -196,13 +285,19 @@ def _range_max(levels, lo, hi, axis, stride=1, offset=0):
 
     Each range is two lookups in one level of `levels` (see range_max_plan).
     With `stride` and `offset` (int [Q]) the table is read at i * stride + offset
-    (a [rows * columns] flattened table, one column per query).
+    (a [rows * columns] flattened table, one column per query). Levels and the
+    result are (value, argmax cell or None) pairs.
     """
     groups, order = range_max_plan(lo, hi, stride, offset)
-    parts = [jnp.maximum(jnp.take(levels[level], first, axis=axis),
-                         jnp.take(levels[level], second, axis=axis))
-             for level, first, second in groups]  # fmt: skip
-    out = jnp.concatenate(parts, axis=axis) if len(parts) > 1 else parts[0]
+
+    def take(pair, index):
+        return tuple(None if t is None else jnp.take(t, index, axis=axis) for t in pair)
+
+    def stack(parts):
+        return jnp.concatenate(parts, axis=axis) if len(parts) > 1 else parts[0]
+
+    parts = [_max(take(levels[level], first), take(levels[level], second)) for level, first, second in groups]
+    out = [stack([p[0] for p in parts]), None if parts[0][1] is None else stack([p[1] for p in parts])]
     if (order != np.arange(len(order))).any():
-        out = jnp.take(out, order, axis=axis)
-    return out
+        out = list(take(out, order))
+    return tuple(out)
