@@ -103,8 +103,7 @@ def conv(params, x, stride, algorithm="xla"):
     if algorithm == "xla":
         return layers.conv(params, x, stride)
     if algorithm in ONEDNN:
-        compute_dtype = jnp.bfloat16 if algorithm == "onednn_bf16" else None
-        return onednn.conv(x, params["w"], params["b"], stride, compute_dtype)
+        return _onednn(params, x, stride, algorithm)
     w = params["w"].astype(x.dtype)
     return _KERNELS[algorithm](x, w, stride) + params["b"].astype(x.dtype)
 
@@ -118,9 +117,14 @@ def conv_relu(params, x, stride, algorithm="xla"):
     and gradients either way.
     """
     if algorithm in ONEDNN:
-        compute_dtype = jnp.bfloat16 if algorithm == "onednn_bf16" else None
-        return onednn.conv(x, params["w"], params["b"], stride, compute_dtype, relu=True)
+        return _onednn(params, x, stride, algorithm, relu=True)
     return jax.nn.relu(conv(params, x, stride, algorithm))
+
+
+def _onednn(params, x, stride, algorithm, relu=False):
+    """`onednn.conv` for the name `algorithm` ('onednn_bf16': bf16 operands)."""
+    compute_dtype = jnp.bfloat16 if algorithm == "onednn_bf16" else None
+    return onednn.conv(x, params["w"], params["b"], stride, compute_dtype, relu=relu)
 
 
 # Winograd F(m, 3) (Lavin & Gray 2016): Y = A^T [(G g G^T) * (B^T d B)] A per

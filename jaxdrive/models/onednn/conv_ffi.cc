@@ -1,6 +1,6 @@
 // XLA FFI handlers that run the backbone's VALID convolutions with oneDNN (issue #18).
 //
-// Three handlers, for a VALID 2-D convolution of stride s (no dilation, no groups), with
+// Four handlers, for a VALID 2-D convolution of stride s (no dilation, no groups), with
 // the tensors laid out as JAX holds them: activations NHWC, weights HWIO, bias [O]:
 //
 //   jaxdrive_onednn_conv_fwd          (x, w, b f32) -> y        attrs stride, relu
