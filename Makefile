@@ -20,6 +20,18 @@ MANUAL_DIR ?=
 DATA_DIR   ?= data/tfds
 PYTEST_ARGS ?=
 
+# glibc's malloc gives every large buffer fresh 4 KiB pages: XLA CPU's temp buffer of one
+# train step (686 MiB at 264 x 600, batch 64) page-faults 175,000 times a step. hugetlb=1 has
+# malloc ask for 2 MiB transparent huge pages instead (512x fewer faults): train +11-25%,
+# inference +15-23% here (benchmarks/README.md, "Memory pages"). Every target runs under it;
+# HUGETLB=0 turns it off, and a GLIBC_TUNABLES that already names malloc.hugetlb wins.
+HUGETLB ?= 1
+ifeq ($(HUGETLB),1)
+ifeq ($(findstring glibc.malloc.hugetlb,$(GLIBC_TUNABLES)),)
+export GLIBC_TUNABLES := $(if $(GLIBC_TUNABLES),$(GLIBC_TUNABLES):)glibc.malloc.hugetlb=1
+endif
+endif
+
 .PHONY: install install-carla install-browser train eval test test-fast lint bench data collect sim-pictures explain explain-eval sweep report clean
 
 install: $(STAMP)

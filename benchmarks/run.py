@@ -61,6 +61,8 @@ def _device_info():
         "cpu_count": os.cpu_count(),
         "jax": jax.__version__,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        # glibc's 2 MiB pages for large buffers (the Makefile's HUGETLB), for JAX and PyTorch alike.
+        "glibc_tunables": os.environ.get("GLIBC_TUNABLES", ""),
         "load_average_at_start": os.getloadavg(),
     }
 

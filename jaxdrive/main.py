@@ -11,7 +11,7 @@ import jax
 from absl import app, flags, logging
 from ml_collections import config_flags
 
-from jaxdrive import errors
+from jaxdrive import errors, runtime
 
 FLAGS = flags.FLAGS
 flags.DEFINE_enum("mode", "train", ["train", "eval"], "What to run.")
@@ -80,6 +80,8 @@ def main(argv):
         suites.get_suite(FLAGS.suite, FLAGS.tasks, FLAGS.towns, weathers, FLAGS.episodes)
     parallel.initialize_distributed()  # a no-op unless the environment describes a cluster
     print(f"JAX devices: {jax.devices()}", flush=True)
+    if jax.default_backend() == "cpu" and (hint := runtime.huge_pages_hint()):
+        print(hint, flush=True)
     if FLAGS.mode == "train":
         from jaxdrive import train
 

@@ -1,4 +1,5 @@
-"""Process-wide XLA settings for CPU hosts, applied when `jaxdrive` is imported.
+"""Process-wide settings for CPU hosts: XLA's flags, applied when `jaxdrive` is imported,
+and the memory-page setting the Makefile starts every process with.
 
 XLA reads its flags once, when JAX's backend starts, so `configure_cpu()`
 runs from `jaxdrive/__init__.py`: importing any part of the library before the
@@ -22,6 +23,14 @@ CPU_FLAGS = {
 OPT_OUT = "JAXDRIVE_CPU_FLAGS"  # "0": leave XLA's flags alone
 
 _warned = False
+
+# glibc's malloc tunable for 2 MiB transparent huge pages. XLA CPU allocates a train step's
+# temporaries as one buffer per call (686 MiB at 264 x 600, batch 64), and glibc maps each
+# such buffer afresh: 4 KiB pages fault 175,000 times a step, 2 MiB pages 512x less.
+# glibc reads GLIBC_TUNABLES once, when the process starts, so it cannot be set from here:
+# the Makefile exports it for every target (HUGETLB=0 there turns it off).
+HUGETLB = "glibc.malloc.hugetlb"
+HUGETLB_ON = f"GLIBC_TUNABLES={HUGETLB}=1"
 
 
 def _backend_started():
@@ -61,3 +70,21 @@ def configure_cpu():
     flags += [f"--{name}={CPU_FLAGS[name]}" for name in missing]
     os.environ["XLA_FLAGS"] = " ".join(flags)
     return flags
+
+
+def huge_pages():
+    """The `glibc.malloc.hugetlb=V` setting this process started with, else '' (not set)."""
+    for item in os.environ.get("GLIBC_TUNABLES", "").split(":"):
+        if item.split("=", 1)[0] == HUGETLB:
+            return item
+    return ""
+
+
+def huge_pages_hint():
+    """One line for a Linux user who started Python without HUGETLB_ON ('' where it is set or moot)."""
+    if not sys.platform.startswith("linux") or huge_pages():
+        return ""
+    return (
+        f"note: started without {HUGETLB_ON} (make sets it): large buffers then take 4 KiB "
+        "pages, and training runs 11-25% slower on CPU"
+    )

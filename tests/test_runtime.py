@@ -34,3 +34,62 @@ def test_a_started_backend_warns_once_naming_the_flag():
     code = "import jax; jax.devices(); import jaxdrive; from jaxdrive import runtime; runtime.configure_cpu()"
     _, err = _python(code)
     assert err.count("RuntimeWarning") == 1 and FLAG in err
+
+
+def _make_env(*args, **env):
+    """GLIBC_TUNABLES as the Makefile exports it to its recipes."""
+    base = {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", "HUGETLB")}
+    p = subprocess.run(
+        ["make", "-s", "--no-print-directory", "--eval", "show-tunables: ; @echo \"[$$GLIBC_TUNABLES]\"",
+         "show-tunables", *args],
+        env={**base, **env}, capture_output=True, text=True, timeout=60,
+        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    return p.stdout.strip()
+
+
+def test_the_makefile_starts_every_target_with_huge_pages_unless_told_not_to():
+    assert _make_env() == f"[{runtime.HUGETLB}=1]"
+    assert _make_env("HUGETLB=0") == "[]"
+    # The user's own tunables are kept, and their own hugetlb value wins.
+    own = "glibc.malloc.arena_max=2"
+    assert _make_env(GLIBC_TUNABLES=own) == f"[{own}:{runtime.HUGETLB}=1]"
+    assert _make_env(GLIBC_TUNABLES=f"{runtime.HUGETLB}=0") == f"[{runtime.HUGETLB}=0]"
+
+
+_FAULTS = """
+import ctypes, resource, jaxdrive
+from jaxdrive import runtime
+libc = ctypes.CDLL(None)
+libc.malloc.restype = ctypes.c_void_p
+size = 256 << 20
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+ptr = libc.malloc(size)
+ctypes.memset(ptr, 1, size)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, repr(runtime.huge_pages()),
+      bool(runtime.huge_pages_hint()))
+"""
+
+
+def _thp_available():
+    try:
+        with open("/sys/kernel/mm/transparent_hugepage/enabled") as f:
+            return "[never]" not in f.read()
+    except OSError:
+        return False
+
+
+def test_huge_pages_fault_a_large_buffer_in_far_fewer_pieces():
+    if not sys.platform.startswith("linux") or not _thp_available():
+        import pytest
+
+        pytest.skip("needs Linux with transparent huge pages")
+    pages = (256 << 20) // 4096
+    out, _ = _python(_FAULTS, GLIBC_TUNABLES="")
+    faults, setting, hint = out.split()
+    assert int(faults) >= pages * 0.9 and setting == "''" and hint == "True"
+    out, _ = _python(_FAULTS, GLIBC_TUNABLES=f"{runtime.HUGETLB}=1")
+    faults, setting, hint = out.split()
+    assert int(faults) < pages / 20, faults
+    assert setting == f"'{runtime.HUGETLB}=1'" and hint == "False"
