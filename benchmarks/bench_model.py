@@ -10,9 +10,12 @@ the ratios are medians over rounds. PyTorch runs in a process of its own
 thread pools (two OpenMP runtimes and XLA's) spin on the same two cores after
 each other's work, which measured here slowed JAX's oneDNN train step from
 43.7 to 32.5 images/s and PyTorch's from 35.9 to 29.0 (264 x 600, batch 64).
+On Linux two PyTorch peers run, with and without glibc's 2 MiB pages (the
+Makefile starts JAX with them), and JAX is compared with the faster of the two.
 """
 
 import functools
+import os
 import time
 
 import numpy as np
@@ -191,7 +194,8 @@ class TorchProcess:
     on the pipe with its threads asleep.
     """
 
-    def __init__(self, spec, params, batch, learning_rate, device="cpu"):
+    def __init__(self, spec, params, batch, learning_rate, device="cpu", glibc_tunables=None):
+        """glibc_tunables: the child's GLIBC_TUNABLES (None: this process's own)."""
         import multiprocessing
 
         import jax
@@ -202,7 +206,16 @@ class TorchProcess:
         self._proc = ctx.Process(
             target=_torch_worker, args=(child, spec, params, batch, learning_rate, device), daemon=True
         )
-        self._proc.start()
+        own = os.environ.get("GLIBC_TUNABLES")
+        self.glibc_tunables = (own or "") if glibc_tunables is None else glibc_tunables
+        os.environ["GLIBC_TUNABLES"] = self.glibc_tunables  # the spawned interpreter starts with it
+        try:
+            self._proc.start()
+        finally:
+            if own is None:
+                del os.environ["GLIBC_TUNABLES"]
+            else:
+                os.environ["GLIBC_TUNABLES"] = own
         child.close()
         info = self._receive()
         self.compile_s, self.initial_steer = info["compile_s"], info["initial_steer"]
@@ -231,6 +244,24 @@ class TorchProcess:
         if self._proc.is_alive():
             self._conn.send("stop")
             self._proc.join(timeout=30)
+
+
+def torch_page_settings():
+    """[(label, GLIBC_TUNABLES)] of the PyTorch peers: on Linux one with glibc's 2 MiB pages
+    (as the Makefile starts JAX) and one with 4 KiB pages, each with the user's other tunables,
+    so that JAX meets PyTorch's faster setting; elsewhere one peer, as this process runs."""
+    import sys
+
+    from jaxdrive import runtime
+
+    if not sys.platform.startswith("linux"):
+        return [("torch_float32", None)]
+    tunables = os.environ.get("GLIBC_TUNABLES", "").split(":")
+    own = [t for t in tunables if t and not t.startswith(runtime.HUGETLB)]
+    return [
+        ("torch_float32", ":".join([*own, f"{runtime.HUGETLB}=1"])),
+        ("torch_float32_4k_pages", ":".join(own)),
+    ]
 
 
 def _torch_worker(conn, spec, params, batch, learning_rate, device):
@@ -341,20 +372,24 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
             fns[f"jax_{name}/train"] = model.run_train
     else:
         result["onednn"] = f"not timed: {onednn.reason()}"
-    torch_model = None
+    torch_models = {}
     if with_torch:
         device = _torch_device()
-        torch_model = TorchProcess(jax_fp32.spec, jax_fp32.params, batch, config.learning_rate, device)
-        result["compile_s"]["torch_float32"] = torch_model.compile_s
+        for label, tunables in torch_page_settings():
+            peer = TorchProcess(jax_fp32.spec, jax_fp32.params, batch, config.learning_rate, device, tunables)
+            torch_models[label] = peer
+            result["compile_s"][label] = peer.compile_s
+            fns[f"{label}/infer"] = peer.run_infer
+            fns[f"{label}/train"] = peer.run_train
+        first = next(iter(torch_models.values()))
         result["torch"] = {
-            "version": torch_model.version,
-            "threads": torch_model.threads,
+            "version": first.version,
+            "threads": first.threads,
             "process": "its own (spawned), alternated with JAX's",
             "device": device,
-            "max_abs_steer_diff_vs_jax": agreement(jax_fp32, torch_model),
+            "glibc_tunables": {label: peer.glibc_tunables for label, peer in torch_models.items()},
+            "max_abs_steer_diff_vs_jax": max(agreement(jax_fp32, peer) for peer in torch_models.values()),
         }
-        fns["torch_float32/infer"] = torch_model.run_infer
-        fns["torch_float32/train"] = torch_model.run_train
 
     for fn in fns.values():  # warm-up: one more call each after compilation
         fn()
@@ -363,8 +398,8 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
     for kind in ("infer", "train"):
         group = {k: v for k, v in fns.items() if k.split("/")[1].startswith(kind)}
         times.update(timing.interleaved(group, rounds, steps_per_round))
-    if torch_model is not None:
-        torch_model.close()
+    for peer in torch_models.values():
+        peer.close()
     result["timings"] = {}
     for name, secs in times.items():
         s = timing.summary(secs, batch_size)
@@ -375,12 +410,18 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
         s["seconds"] = secs
         result["timings"][name] = s
     if with_torch:
+        # Each JAX timing is compared with the faster PyTorch peer of its kind (median images/s).
+        reference = {
+            kind: max(torch_models, key=lambda label: result["timings"][f"{label}/{kind}"]["images_per_s"])
+            for kind in ("infer", "train")
+        }
+        result["torch"]["reference"] = reference
         result["ratio_vs_torch"] = {}
         for name in times:
             label, kind = name.split("/")
             if label.startswith("jax_") and kind in ("infer", "train"):
                 result["ratio_vs_torch"][name] = timing.ratio_per_round(
-                    times[name], times[f"torch_float32/{kind}"], steps_per_round
+                    times[name], times[f"{reference[kind]}/{kind}"], steps_per_round
                 )
     if bf16:
         result["bf16_effect"] = bf16_effect(config, batch)
