@@ -1,5 +1,7 @@
 """Benchmark helpers behind reported numbers: the per-op profile accounting, the PyTorch reference."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -74,3 +76,33 @@ def test_torch_process_runs_the_reference_apart_and_agrees_with_jax():
     finally:
         peer.close()
     assert not peer._proc.is_alive()
+
+
+def test_the_pytorch_peers_start_with_and_without_huge_pages(monkeypatch):
+    pytest.importorskip("torch", reason="the PyTorch reference needs the optional 'bench' group")
+    import sys
+
+    from benchmarks import bench_model
+    from experiments import smoke
+    from jaxdrive import runtime
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("glibc's tunables are Linux's")
+    monkeypatch.setenv("GLIBC_TUNABLES", f"glibc.malloc.arena_max=4:{runtime.HUGETLB}=1")
+    settings = dict(bench_model.torch_page_settings())
+    assert settings == {
+        "torch_float32": f"glibc.malloc.arena_max=4:{runtime.HUGETLB}=1",
+        "torch_float32_4k_pages": "glibc.malloc.arena_max=4",
+    }
+    config = smoke.get_config()
+    batch = bench_model.make_batch(bench_model._spec(config), 2)
+    jax_model = bench_model.JaxModel(config, batch)
+    small = "glibc.malloc.arena_max=4"
+    peer = bench_model.TorchProcess(jax_model.spec, jax_model.params, batch, 1e-4, glibc_tunables=small)
+    try:  # the child started with the tunables asked for; this process's own are unchanged
+        with open(f"/proc/{peer._proc.pid}/environ", "rb") as f:
+            env = dict(item.split(b"=", 1) for item in f.read().split(b"\0") if b"=" in item)
+        assert env[b"GLIBC_TUNABLES"] == b"glibc.malloc.arena_max=4"
+    finally:
+        peer.close()
+    assert os.environ["GLIBC_TUNABLES"] == f"glibc.malloc.arena_max=4:{runtime.HUGETLB}=1"

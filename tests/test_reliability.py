@@ -284,3 +284,24 @@ def test_killed_tfds_build_resumes_to_identical_shards(tmp_path):
     assert build(killed) == 0
     assert build(tmp_path / "clean") == 0
     assert shards(killed) and shards(killed) == shards(tmp_path / "clean")
+
+
+def test_results_are_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    # A resumed evaluation reads results.json back: a write that fails part way keeps the old one.
+    from jaxdrive.evaluation import metrics
+
+    episode = {"task": "straight", "town": "town1", "weather": 1, "index": 0, "success": True,
+               "completion": 1.0, "route_length_m": 100.0, "distance_m": 100.0, "steps": 300,
+               "collision_pedestrian": 0, "collision_vehicle": 0, "collision_other": 0, "offroad": 0,
+               "opposite_lane": 0}  # fmt: skip
+    metrics.write_results([episode], tmp_path)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    assert set(before) == {"results.json", "results.csv", "results.md"}
+
+    def failing_replace(src, dst):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", failing_replace)
+    with pytest.raises(OSError):
+        metrics.write_results([episode, {**episode, "index": 1, "success": False}], tmp_path)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # no temporary file left either

@@ -8,7 +8,10 @@ An episode result is a dict with
 """
 
 import csv
+import io
 import json
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -154,18 +157,34 @@ def ablation_markdown(summaries):
     return "\n".join(lines) + "\n"
 
 
+def write_text_atomic(path, text):
+    """Writes `text` to `path` through a temporary file and a rename: a reader (or a run
+    resumed after a kill) finds the old file or the new one, never half of one."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def write_results(episodes, out_dir, variant="attention", suite="corl2017", extra=None):
     """Writes results.json, results.csv and results.md; returns the summary."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = summarise(episodes)
     payload = {"suite": suite, "variant": variant, **summary, **(extra or {}), "episodes": episodes}
-    (out_dir / "results.json").write_text(json.dumps(payload, indent=1, default=_json_default))
-    with open(out_dir / "results.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, CSV_FIELDS, extrasaction="ignore")
-        writer.writeheader()
-        for e in episodes:
-            writer.writerow({**e, "condition": condition(e["town"], e["weather"])})
+    # results.json is what a resumed evaluation reads back: written whole or not at all.
+    write_text_atomic(out_dir / "results.json", json.dumps(payload, indent=1, default=_json_default))
+    rows = io.StringIO(newline="")
+    writer = csv.DictWriter(rows, CSV_FIELDS, extrasaction="ignore")
+    writer.writeheader()
+    for e in episodes:
+        writer.writerow({**e, "condition": condition(e["town"], e["weather"])})
+    write_text_atomic(out_dir / "results.csv", rows.getvalue())
     md = markdown(summary, variant, suite)
     timing = (extra or {}).get("timing")
     if timing and timing.get("frames"):
@@ -177,7 +196,7 @@ def write_results(episodes, out_dir, variant="attention", suite="corl2017", extr
         )
     if suite == "ablation":
         md += "\n" + ablation_markdown({_ablation_name(variant, extra): summary})
-    (out_dir / "results.md").write_text(md)
+    write_text_atomic(out_dir / "results.md", md)
     return summary
 
 
