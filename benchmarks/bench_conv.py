@@ -1,8 +1,9 @@
 """Speed of each convolution algorithm per backbone layer, and of the train step under 'auto'.
 
 Per layer and resolution (88 x 200 and 264 x 600, batch 64 by default): the
-forward, and forward + backward as training runs it (weight gradient, and the
-input gradient except on the first layer), for every algorithm of
+forward, and forward + backward as training runs it (a backbone layer: conv,
+bias and ReLU; weight gradient, and the input gradient except on the first
+layer), for every algorithm of
 `jaxdrive.models.conv` that applies (the oneDNN ones where the library is
 built; `onednn_bf16`, inexact, is timed too but never counted as fastest). GFLOP/s count the direct conv's
 multiply-adds (x2; x3 forward+backward, x2 on the first layer), so Winograd's

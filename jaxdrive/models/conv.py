@@ -366,7 +366,9 @@ def cache_key(shape, dtype, batch=AUTO_BATCH):
     if onednn.available():
         machine += f":onednn{onednn.status().version}"
     (h, w), c, k, s, o, dx = shape
-    return f"{machine}|{jnp.dtype(dtype).name}|x{batch}x{h}x{w}x{c}|k{k}s{s}o{o}|{'dx,dw' if dx else 'dw'}"
+    # '+relu': timed as the backbone runs a layer (conv_relu); entries timed without it are not reused.
+    grads = "dx,dw" if dx else "dw"
+    return f"{machine}|{jnp.dtype(dtype).name}|x{batch}x{h}x{w}x{c}|k{k}s{s}o{o}+relu|{grads}"
 
 
 def _read_cache(path):
@@ -415,18 +417,20 @@ def choose(shape, dtype, batch=AUTO_BATCH, timer=None, path=None):
 def step_fn(name, shape):
     """jit(inputs -> gradients) of one layer under `name`: forward + backward, as training runs it.
 
-    Gradients of sum(conv(x) * g) for the weights (and the input if
-    shape.input_grad); call it as fn(params, x, g).
+    Gradients of sum(conv_relu(x) * g) for the weights (and the input if
+    shape.input_grad); call it as fn(params, x, g). The ReLU is in, as in the
+    backbone, so that an algorithm that fuses it (oneDNN) is credited for that.
     """
 
     def loss(p, x, g):
-        return jnp.sum(conv(p, x, shape.stride, name) * g)
+        return jnp.sum(conv_relu(p, x, shape.stride, name) * g)
 
     return jax.jit(jax.grad(loss, argnums=(0, 1) if shape.input_grad else 0))
 
 
 def forward_fn(name, shape):
-    return jax.jit(lambda p, x: conv(p, x, shape.stride, name))
+    """jit(conv_relu) of one layer under `name`: a backbone layer's forward."""
+    return jax.jit(lambda p, x: conv_relu(p, x, shape.stride, name))
 
 
 def example_inputs(shape, dtype, batch, seed=0):
