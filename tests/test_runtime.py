@@ -72,23 +72,28 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, repr(runtime.
 """
 
 
-def _thp_available():
+def _thp_mode():
+    """The kernel's transparent huge page mode ('always', 'madvise', 'never'), '' if unknown."""
     try:
         with open("/sys/kernel/mm/transparent_hugepage/enabled") as f:
-            return "[never]" not in f.read()
+            text = f.read()
     except OSError:
-        return False
+        return ""
+    return text.split("[", 1)[1].split("]", 1)[0] if "[" in text else ""
 
 
 def test_huge_pages_fault_a_large_buffer_in_far_fewer_pieces():
-    if not sys.platform.startswith("linux") or not _thp_available():
+    mode = _thp_mode()
+    if not sys.platform.startswith("linux") or mode not in ("always", "madvise"):
         import pytest
 
         pytest.skip("needs Linux with transparent huge pages")
     pages = (256 << 20) // 4096
     out, _ = _python(_FAULTS, GLIBC_TUNABLES="")
     faults, setting, hint = out.split()
-    assert int(faults) >= pages * 0.9 and setting == "''" and hint == "True"
+    assert setting == "''" and hint == "True"
+    if mode == "madvise":  # only buffers that ask get huge pages ('always' gives them to every buffer)
+        assert int(faults) >= pages * 0.9
     out, _ = _python(_FAULTS, GLIBC_TUNABLES=f"{runtime.HUGETLB}=1")
     faults, setting, hint = out.split()
     assert int(faults) < pages / 20, faults
