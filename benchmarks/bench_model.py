@@ -256,11 +256,9 @@ def torch_page_settings():
 
     if not sys.platform.startswith("linux"):
         return [("torch_float32", None)]
-    tunables = os.environ.get("GLIBC_TUNABLES", "").split(":")
-    own = [t for t in tunables if t and not t.startswith(runtime.HUGETLB)]
     return [
-        ("torch_float32", ":".join([*own, f"{runtime.HUGETLB}=1"])),
-        ("torch_float32_4k_pages", ":".join(own)),
+        ("torch_float32", runtime.glibc_tunables(huge_pages_on=True)),
+        ("torch_float32_4k_pages", runtime.glibc_tunables(huge_pages_on=False)),
     ]
 
 

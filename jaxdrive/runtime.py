@@ -72,12 +72,21 @@ def configure_cpu():
     return flags
 
 
+def _tunables():
+    """This process's GLIBC_TUNABLES as a list of 'name=value' items."""
+    return [t for t in os.environ.get("GLIBC_TUNABLES", "").split(":") if t]
+
+
 def huge_pages():
     """The `glibc.malloc.hugetlb=V` setting this process started with, else '' (not set)."""
-    for item in os.environ.get("GLIBC_TUNABLES", "").split(":"):
-        if item.split("=", 1)[0] == HUGETLB:
-            return item
-    return ""
+    return next((t for t in _tunables() if t.split("=", 1)[0] == HUGETLB), "")
+
+
+def glibc_tunables(huge_pages_on):
+    """GLIBC_TUNABLES for a child process: this process's own other tunables, with
+    `glibc.malloc.hugetlb=1` added (huge_pages_on) or left out."""
+    own = [t for t in _tunables() if t.split("=", 1)[0] != HUGETLB]
+    return ":".join([*own, f"{HUGETLB}=1"] if huge_pages_on else own)
 
 
 def huge_pages_hint():

@@ -17,6 +17,7 @@ import json
 import time
 from pathlib import Path
 
+from jaxdrive import files
 from jaxdrive.errors import ConfigError
 
 RUN_FILE = "run.json"
@@ -110,7 +111,7 @@ def run_sweep(
     only: run names to take (default: all), e.g. to evaluate finished runs before training more.
     """
     from jaxdrive import train
-    from jaxdrive.evaluation import evaluate, metrics
+    from jaxdrive.evaluation import evaluate
 
     runs = load_sweep(sweep)
     unknown = sorted(set(only) - {r.name for r in runs})
@@ -143,7 +144,7 @@ def run_sweep(
                 raise SystemExit(143) from e
             record["trained_step"] = int(state.step)
             record["train_wall_s"] = record.get("train_wall_s", 0.0) + time.perf_counter() - start
-            metrics.write_text_atomic(record_path, json.dumps(record, indent=1, default=str))
+            files.write_text_atomic(record_path, json.dumps(record, indent=1, default=str))
         else:
             print(f"[{sweep}/{run.name}] trained to step {record['trained_step']}: skipped")
         workdirs.append(workdir)
@@ -161,7 +162,7 @@ def run_sweep(
             print(f"[{sweep}/{run.name}] evaluating on {suite}", flush=True)
             evaluate.evaluate(workdir, **eval_kwargs)
             record["evaluated_parts"] = done + [key]
-            metrics.write_text_atomic(record_path, json.dumps(record, indent=1, default=str))
+            files.write_text_atomic(record_path, json.dumps(record, indent=1, default=str))
         else:
             print(f"[{sweep}/{run.name}] evaluated: skipped")
     return workdirs

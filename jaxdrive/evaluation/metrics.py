@@ -10,13 +10,12 @@ An episode result is a dict with
 import csv
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from jaxdrive.evaluation import paper_results as paper
+from jaxdrive.files import write_text_atomic
 from jaxdrive.sim import town as town_lib
 from jaxdrive.sim import weather as weather_lib
 
@@ -155,20 +154,6 @@ def ablation_markdown(summaries):
             cells.append(f"{_fmt(ours)} ({ref})")
         lines.append(f"| {paper.TASK_TITLES[task]} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
-
-
-def write_text_atomic(path, text):
-    """Writes `text` to `path` through a temporary file and a rename: a reader (or a run
-    resumed after a kill) finds the old file or the new one, never half of one."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_results(episodes, out_dir, variant="attention", suite="corl2017", extra=None):

@@ -50,7 +50,6 @@ import logging
 import os
 import platform
 import statistics
-import tempfile
 import time
 import typing
 from pathlib import Path
@@ -59,6 +58,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdrive import files
 from jaxdrive.models import layers, onednn
 
 # Exact algorithms (fp32: within 1e-5 of XLA's conv), the ones 'auto' measures.
@@ -384,10 +384,7 @@ def _write_cache(path, key, entry):
     path.parent.mkdir(parents=True, exist_ok=True)
     data = _read_cache(path)  # merge: another process may have added entries meanwhile
     data[key] = entry
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=1, sort_keys=True)
-    os.replace(tmp, path)
+    files.write_text_atomic(path, json.dumps(data, indent=1, sort_keys=True))
 
 
 def choose(shape, dtype, batch=AUTO_BATCH, timer=None, path=None):
