@@ -9,7 +9,8 @@ in the fixed suites (ablation is a part of corl2017: an episode is driven
 once), or in `random` when that is the suite reported. Every cell is the mean
 over seeds with a 95% bootstrap interval (`evaluation/stats.py`); each variant
 is compared with the sweep's first, paired by episode, on the episodes both
-drove. Writes ROOT/<sweep>/report/report.md beside results.json (every
+drove. Writes ROOT/<sweep>/report/report.md (for `random`,
+ROOT/<sweep>/report/random/report.md) beside results.json (every
 number of the tables), success_<table>.png (success by condition, with
 intervals), curves.png (training and validation loss) and one attention
 figure per run.
@@ -309,6 +310,24 @@ def _curves(runs, path):
     plt.close(fig)
 
 
+def _retrained_lines(runs):
+    """A line per run trained again (checkpoints lost) whose new losses differ from its first training's."""
+    lines = []
+    for run in runs:
+        for entry in run.record.get("retrained", []):
+            if entry.get("same_losses", True):
+                continue
+            before = ", ".join(f"`{s}`" for s in entry.get("suites_driven_before", [])) or "none"
+            change = entry.get("max_loss_rel_diff") or 0.0
+            lines.append(
+                f"- `{run.name}` was trained again on {entry.get('at', '?')} (its checkpoints were lost) "
+                f"and its losses differ from the first training's by up to {change:.1%} "
+                f"(float rounding on another CPU, growing like a different seed's): the suites it drove "
+                f"before then ({before}) are the first checkpoint's results, later ones the new checkpoint's."
+            )
+    return lines + [""] if lines else []
+
+
 def _hours(run):
     train = run.record.get("train_wall_s")
     evaluate = 0.0
@@ -393,6 +412,8 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
     """Writes ROOT/<sweep>/report/report.md (and results.json and pictures); returns its path."""
     sweep_dir = Path(root) / sweep
     out = sweep_dir / "report"
+    if suite == suites.RANDOM:  # other routes, so a report of its own beside the fixed suites' one
+        out = out / suites.RANDOM
     out.mkdir(parents=True, exist_ok=True)
     runs = load_runs(sweep_dir, suite)
     lines = [f"# Sweep `{sweep}`: {len(runs)} run(s) with closed-loop results, suite `{suite}`", ""]
@@ -419,6 +440,7 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
             f"{', '.join(sorted(d for d in devices if d)) or '-'} |"
         )
     lines.append("")
+    lines += _retrained_lines(runs)
 
     if suite == suites.RANDOM:
         seeds = {r.name: r.results[suite].get("seed") for r in runs}  # other seeds: other routes

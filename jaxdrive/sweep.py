@@ -5,7 +5,10 @@
 
 Each run trains in ROOT/<sweep>/<run>/ (an interrupted run resumes from its
 last checkpoint; a finished one is skipped) and is then evaluated (skipped when
-its results for the final checkpoint exist). Runs go sequentially; with
+its results for the final checkpoint exist). A run whose record says trained
+but whose checkpoints are gone (its folder copied back from `make report
+--export`, or a new machine) is trained again when a suite it has not driven
+is asked for. Runs go sequentially; with
 several devices or hosts, start one process each with --shard=i/N (and
 CUDA_VISIBLE_DEVICES=i for one run per GPU), each taking runs i, i+N, ...
 """
@@ -134,6 +137,14 @@ def run_sweep(
             sweep=sweep,
             overrides={**run.overrides, **(overrides or {})},
         )
+        part = {k: v for k, v in eval_kwargs.items() if k in PART_KEYS and v}
+        if (
+            record.get("trained_step") is not None
+            and not train_only
+            and _pending(workdir, record, suite, part)
+            and not _has_checkpoint(workdir)
+        ):
+            _train_again(sweep, run.name, workdir, record, suite)
         if record.get("trained_step") is None:
             print(f"[{sweep}/{run.name}] training ({run.experiment})", flush=True)
             start = time.perf_counter()
@@ -144,28 +155,92 @@ def run_sweep(
                 raise SystemExit(143) from e
             record["trained_step"] = int(state.step)
             record["train_wall_s"] = record.get("train_wall_s", 0.0) + time.perf_counter() - start
+            if record.get("retrained") and "same_losses" not in record["retrained"][-1]:
+                record["retrained"][-1].update(_loss_change(workdir, record["retrained"][-1]))
             files.write_text_atomic(record_path, json.dumps(record, indent=1, default=str))
         else:
             print(f"[{sweep}/{run.name}] trained to step {record['trained_step']}: skipped")
         workdirs.append(workdir)
         if train_only:
             continue
-        results = workdir / "eval" / suite / "results.json"
-        evaluated = results.exists() and json.loads(results.read_text()).get("step") == record["trained_step"]
-        # A part of a suite (--towns=town2, --episodes=5, ...) is a different piece of work.
-        part = {k: v for k, v in eval_kwargs.items() if k in PART_KEYS and v}
-        done = record.get("evaluated_parts", [])
-        key = [suite, record["trained_step"], part]
-        if not part and record.get("evaluated") == key[:2]:  # written before parts were told apart
-            done = done + [key]
-        if key not in done or not evaluated:
+        if _pending(workdir, record, suite, part):
             print(f"[{sweep}/{run.name}] evaluating on {suite}", flush=True)
             evaluate.evaluate(workdir, **eval_kwargs)
-            record["evaluated_parts"] = done + [key]
+            key = [suite, record["trained_step"], part]
+            record["evaluated_parts"] = [k for k in _done_parts(record, suite, part) if k != key] + [key]
             files.write_text_atomic(record_path, json.dumps(record, indent=1, default=str))
         else:
             print(f"[{sweep}/{run.name}] evaluated: skipped")
     return workdirs
+
+
+def _done_parts(record, suite, part):
+    done = record.get("evaluated_parts", [])
+    key = [suite, record["trained_step"], part]
+    if not part and record.get("evaluated") == key[:2]:  # written before parts were told apart
+        done = done + [key]
+    return done
+
+
+def _pending(workdir, record, suite, part):
+    """Whether this suite (or this part of it, e.g. --towns=town2) is still to be driven by the final step."""
+    results = Path(workdir) / "eval" / suite / "results.json"
+    evaluated = results.exists() and json.loads(results.read_text()).get("step") == record["trained_step"]
+    return [suite, record["trained_step"], part] not in _done_parts(record, suite, part) or not evaluated
+
+
+def _has_checkpoint(workdir):
+    from jaxdrive import checkpoint
+
+    directory = checkpoint.checkpoint_dir(workdir)
+    return directory.is_dir() and any(p.name.isdigit() for p in directory.iterdir())
+
+
+LOST_METRICS = "metrics.lost_{step}.jsonl"
+
+
+def _train_again(sweep, name, workdir, record, suite):
+    """Sets up a new training of a run whose record says trained but whose checkpoints are gone.
+
+    That is a run folder copied back from an export (results, no checkpoints) or left by a
+    machine that was replaced. The run is trained again from step 0, from the same config and
+    seed; its old training metrics are kept as metrics.lost_<step>.jsonl
+    and compared with the new ones when training ends (`retrained[-1]`: `same_losses`,
+    `max_loss_rel_diff`).
+    """
+    step = record.pop("trained_step")
+    print(
+        f"[{sweep}/{name}] trained to step {step}, but {Path(workdir) / 'checkpoints'} has no checkpoint "
+        f"(a folder copied back from an export, or a new machine): training it again to evaluate {suite}",
+        flush=True,
+    )
+    metrics = Path(workdir) / "metrics.jsonl"
+    if metrics.exists():
+        metrics.rename(Path(workdir) / LOST_METRICS.format(step=step))
+    lost = {"step": step, "train_wall_s": record.pop("train_wall_s", None)}
+    lost["suites_driven_before"] = sorted({part[0] for part in record.get("evaluated_parts", [])})
+    lost["at"] = time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime())
+    record["retrained"] = record.get("retrained", []) + [lost]
+    files.write_text_atomic(Path(workdir) / RUN_FILE, json.dumps(record, indent=1, default=str))
+
+
+def _loss_change(workdir, lost):
+    """How the new training's logged losses compare with the lost ones.
+
+    {"same_losses": bool, "max_loss_rel_diff": float}; the same recipe and seed give the same
+    losses on one machine, and may part by float rounding on another CPU. {} without old metrics.
+    """
+    from jaxdrive import metrics_writer
+
+    old_path = Path(workdir) / LOST_METRICS.format(step=lost["step"])
+    if not old_path.exists():
+        return {}
+    old = [json.loads(line) for line in old_path.read_text().splitlines() if line.strip()]
+    old = {r["step"]: r["loss"] for r in old if r.get("kind") == "train"}
+    new = {r["step"]: r["loss"] for r in metrics_writer.read(workdir, "train")}
+    common = sorted(set(old) & set(new))
+    diffs = [abs(new[s] - old[s]) / max(abs(old[s]), 1e-12) for s in common]
+    return {"same_losses": old == new, "max_loss_rel_diff": max(diffs, default=None)}
 
 
 def main(argv):

@@ -58,10 +58,10 @@ def test_tiny_sweep_reports_both_runs_and_skips_them_on_rerun(tmp_path, capsys):
 
 
 def _handmade_run(sweep_dir, name, successes, suite="ablation"):
-    """A finished run folder: run.json and its suite's results.json (ids from the ablation suite)."""
+    """A finished run folder: run.json and its suite's results.json (ids from that suite)."""
     from jaxdrive.evaluation import suites
 
-    ids = suites.episode_ids(suites.get_suite("ablation"))[: len(successes)]
+    ids = suites.episode_ids(suites.get_suite(suite))[: len(successes)]
     workdir = sweep_dir / name
     (workdir / "eval" / suite).mkdir(parents=True)
     (workdir / "run.json").write_text(json.dumps({"name": name, "experiment": "default", "trained_step": 7}))
@@ -95,6 +95,19 @@ def test_report_on_seeds_shows_means_intervals_and_one_row_per_variant(tmp_path)
     assert (tmp_path / "handmade" / "report" / "success_ablation.png").exists()
 
 
+def test_the_random_suite_gets_a_report_of_its_own(tmp_path):
+    sweep_dir = tmp_path / "handmade"
+    for name, success in (("good_s0", 1), ("bad_s0", 0)):
+        _handmade_run(sweep_dir, name, [success] * 40)
+        _handmade_run(sweep_dir, name, [success] * 24, suite="random")
+    fixed = report.write_report("handmade", tmp_path, "corl2017")
+    own = report.write_report("handmade", tmp_path, "random")
+    assert fixed == sweep_dir / "report" / "report.md"
+    assert own == sweep_dir / "report" / "random" / "report.md"
+    assert "suite `corl2017`" in fixed.read_text() and "suite `random`" in own.read_text()
+    assert "Random routes" in own.read_text() and "Random routes" not in fixed.read_text()
+
+
 def test_a_run_stopped_by_sigterm_is_not_taken_as_trained(tmp_path, monkeypatch):
     from jaxdrive import train
 
@@ -109,3 +122,61 @@ def test_a_run_stopped_by_sigterm_is_not_taken_as_trained(tmp_path, monkeypatch)
     record = tmp_path / "tiny" / "attention" / "run.json"
     assert not record.exists() or "trained_step" not in json.loads(record.read_text())
     assert not (tmp_path / "tiny" / "no_attention").exists()  # the sweep stopped there
+
+
+def test_a_run_whose_checkpoints_are_gone_is_trained_again_for_a_new_suite(tmp_path, monkeypatch, capsys):
+    """An exported run copied back (results, no checkpoints) drives a new suite after training again."""
+    from types import SimpleNamespace
+
+    from jaxdrive import train
+    from jaxdrive.evaluation import evaluate
+
+    losses = [{"kind": "train", "step": s, "loss": 1.0 / s} for s in (4, 8, 12)]
+    workdir = tmp_path / "tiny" / "attention"
+    (workdir / "eval" / "smoke").mkdir(parents=True)
+    episode = {"task": "straight", "town": "town2", "weather": 1, "index": 0, "success": True}
+    (workdir / "eval" / "smoke" / "results.json").write_text(json.dumps({"step": 12, "episodes": [episode]}))
+    (workdir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in losses))
+    record = {"trained_step": 12, "train_wall_s": 30.0, "evaluated_parts": [["smoke", 12, {}]]}
+    (workdir / "run.json").write_text(json.dumps(record))
+    trained, driven = [], []
+
+    def fake_train(config, workdir, raise_on_preemption=False):
+        trained.append(workdir.name)
+        (workdir / "checkpoints" / "12").mkdir(parents=True)
+        (workdir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in losses))
+        return SimpleNamespace(step=12)
+
+    def fake_evaluate(workdir, suite, **kwargs):
+        driven.append(suite)
+        (workdir / "eval" / suite).mkdir(parents=True, exist_ok=True)
+        (workdir / "eval" / suite / "results.json").write_text(json.dumps({"step": 12}))
+
+    monkeypatch.setattr(train, "train_and_evaluate", fake_train)
+    monkeypatch.setattr(evaluate, "evaluate", fake_evaluate)
+    sweep.run_sweep("tiny", tmp_path, {}, {"suite": "smoke"}, only=("attention",))
+    assert trained == [] and driven == []  # its suite is driven: nothing to do, nothing trained
+    assert "evaluated: skipped" in capsys.readouterr().out
+
+    sweep.run_sweep("tiny", tmp_path, {}, {"suite": "random"}, only=("attention",))
+    assert trained == ["attention"] and driven == ["random"]
+    assert "has no checkpoint" in capsys.readouterr().out
+    record = json.loads((workdir / "run.json").read_text())
+    assert record["trained_step"] == 12 and record["train_wall_s"] < 30.0
+    assert record["retrained"][0]["step"] == 12 and record["retrained"][0]["train_wall_s"] == 30.0
+    assert record["retrained"][0]["same_losses"] and record["retrained"][0]["max_loss_rel_diff"] == 0.0
+    assert (workdir / "metrics.lost_12.jsonl").exists()
+    assert ["smoke", 12, {}] in record["evaluated_parts"] and ["random", 12, {}] in record["evaluated_parts"]
+
+    assert record["retrained"][0]["suites_driven_before"] == ["smoke"]
+    assert "trained again" not in report.write_report("tiny", tmp_path, "smoke").read_text()  # same losses
+    lost = {**record["retrained"][0], "same_losses": False, "max_loss_rel_diff": 0.2}
+    parted = {**record, "retrained": [lost]}
+    (workdir / "run.json").write_text(json.dumps(parted))
+    text = report.write_report("tiny", tmp_path, "smoke").read_text()
+    assert "`attention` was trained again" in text and "up to 20.0%" in text and "(`smoke`)" in text
+    (workdir / "run.json").write_text(json.dumps(record))
+
+    # Now it has a checkpoint: a third suite is driven, not trained.
+    sweep.run_sweep("tiny", tmp_path, {}, {"suite": "ablation"}, only=("attention",))
+    assert trained == ["attention"] and driven == ["random", "ablation"]
