@@ -14,7 +14,11 @@ routes='coverage': one episode of one file per (manoeuvre, weather) of
 `episodes` is then ignored. File contents are a deterministic function of
 (seed, episode), so an interrupted run continues where it stopped: episodes
 whose files all exist are skipped, a half-written one is driven again and
-only its missing files written.
+only its missing files written. The parameters that decide the files' contents
+(town, weathers, seed, noise share, routes, file sizes) are kept in the
+folder's `collection.json`; a collection into a folder made with other values
+is refused with an error that names them, instead of mixing the two (more
+episodes into the same folder is fine: they extend it).
 
 DAgger (`dagger_round`): the model drives random routes, the expert taking
 over a share of the steps and whenever the car leaves its lane; every frame
@@ -23,6 +27,7 @@ car to (Ross et al. 2011).
 """
 
 import functools
+import json
 from pathlib import Path
 
 import jax
@@ -30,7 +35,9 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from jaxdrive import files
 from jaxdrive.data import corl2017
+from jaxdrive.errors import ConfigError
 from jaxdrive.models import preprocess
 from jaxdrive.sim import collect as sim_collect
 from jaxdrive.sim import coverage, dynamics, env, scenarios
@@ -38,6 +45,7 @@ from jaxdrive.sim import town as town_lib
 from jaxdrive.sim import weather as weather_lib
 
 ROUTES = ("random", "coverage")
+COLLECTION_FILE = "collection.json"  # what a collected folder's files were made with
 
 
 def targets(measurements):
@@ -67,6 +75,28 @@ def _check(town, weathers, frames_per_file, routes="random"):
     if routes not in ROUTES:
         raise ValueError(f"routes={routes!r}; expected one of {ROUTES}")
     return weathers
+
+
+def _check_collection(out, made_with):
+    """Refuses to add frames made with other parameters to `out`; records them for a new folder.
+
+    A folder of files without a record (collected before records were kept) is taken as made
+    with these parameters, and the record written.
+    """
+    record = out / COLLECTION_FILE
+    if record.exists():
+        before = json.loads(record.read_text())
+        changed = {k: (before.get(k), v) for k, v in made_with.items() if before.get(k) != v}
+        if changed:
+            told = "; ".join(f"{k}: {old!r} there, {new!r} asked" for k, (old, new) in changed.items())
+            raise ConfigError(
+                f"{out} holds frames collected with other parameters ({told}; see {record}): adding "
+                "these would mix two datasets. Collect into another folder (config.data.corl2017_dir) "
+                "or delete this one to collect it again."
+            )
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    files.write_text_atomic(record, json.dumps(made_with, indent=1))
 
 
 def _drive_and_write(out, episodes, make_scenario, frames_per_file, files_per_episode, batch_size,
@@ -136,6 +166,11 @@ def collect(
     """Writes the expert's files to `out` (module docstring); returns the paths written this run."""
     weathers = _check(town, weathers, frames_per_file, routes)
     chunk_kw = {"noise_share": float(noise_share), "supersample": supersample}
+    made_with = dict(town=town, weathers=list(weathers), seed=int(seed), routes=routes,
+                     noise_share=float(noise_share), supersample=int(supersample),
+                     frames_per_file=int(frames_per_file),
+                     files_per_episode=1 if routes == "coverage" else int(files_per_episode))  # fmt: skip
+    _check_collection(Path(out), made_with)
     if routes == "coverage":
         count = len(coverage.manoeuvres(town_lib.get_town(town))) * len(weathers)
         make = _coverage_maker(town, weathers, seed, range(count))

@@ -1,10 +1,14 @@
 """The collector writes valid CoRL2017 files, resumably and deterministically."""
 
+import json
+
 import jax
 import numpy as np
+import pytest
 
 from jaxdrive import sim_data
 from jaxdrive.data import corl2017
+from jaxdrive.errors import ConfigError
 from jaxdrive.sim import collect, coverage, scenarios
 from jaxdrive.sim import route as route_lib
 from jaxdrive.sim import town as town_lib
@@ -39,6 +43,20 @@ def test_collected_files_are_valid_and_resumable(tmp_path):
     fresh = sim_data.collect(tmp_path / "fresh", **kw)
     rgb3b, targets3b = corl2017.read_file(fresh[3])
     assert np.array_equal(rgb3, rgb3b) and np.array_equal(targets3, targets3b)
+
+
+def test_a_folder_collected_with_other_parameters_is_refused(tmp_path):
+    kw = dict(episodes=1, frames_per_file=4, files_per_episode=1, batch_size=1, progress=False)
+    assert len(sim_data.collect(tmp_path, **kw)) == 1
+    made_with = json.loads((tmp_path / sim_data.COLLECTION_FILE).read_text())
+    assert made_with["noise_share"] == collect.NOISE_SHARE and made_with["weathers"] == [1, 3, 6, 8]
+    assert len(sim_data.collect(tmp_path, **{**kw, "episodes": 2})) == 1  # more episodes extend it
+    with pytest.raises(ConfigError, match=r"noise_share: 0.2 there, 0.4 asked.*another folder") as refused:
+        sim_data.collect(tmp_path, noise_share=0.4, **kw)
+    assert str(tmp_path) in str(refused.value)
+    with pytest.raises(ConfigError, match=r"weathers: \[1, 3, 6, 8\] there, \[1\] asked"):
+        sim_data.collect(tmp_path, weathers=(1,), **kw)
+    assert len(list(tmp_path.glob(corl2017.FILE_GLOB))) == 2  # nothing written, nothing lost
 
 
 def test_noise_keeps_about_its_share():
