@@ -24,14 +24,16 @@ def layer_timings(hw, batch, calls):
     """{layer: {algorithm: {forward_ms, forward_backward_ms, *_gflop_per_s}}} at input `hw`."""
     import jax.numpy as jnp
 
-    from jaxdrive.models import backbone, conv
+    from jaxdrive.models import backbone, conv, onednn
 
     out = {}
     for i, shape in enumerate(backbone.layer_shapes(hw)):
         params, x, g = conv.example_inputs(shape, jnp.float32, batch)
         flops = shape.flops(batch)
         rows = {}
-        inexact = tuple(n for n in conv.INEXACT if conv.applies(n, shape.kernel, shape.stride))
+        inexact = tuple(
+            n for n in conv.INEXACT if conv.applies(n, shape.kernel, shape.stride) and onednn.bf16_available()
+        )
         for name in conv.candidates(shape) + inexact:
             fwd = conv.time_fn(conv.forward_fn(name, shape), (params, x), calls)
             both = conv.time_fn(conv.step_fn(name, shape), (params, x, g), calls)

@@ -188,7 +188,8 @@ def test_auto_measures_once_per_shape_and_dtype_then_reads_the_cache(tmp_path):
     entry = json.loads(path.read_text())[conv.cache_key(shape, jnp.float32, 64)]
     assert entry["choice"] == "winograd" and entry["seconds"]["im2col"] == 3.0
     conv.choose(shape, jnp.bfloat16, 64, timer, path)
-    assert len(calls) == 2 * len(conv.candidates(shape))  # another dtype: measured again
+    bf16 = conv.candidates(shape, jnp.bfloat16)  # without oneDNN where it has no bf16 convs here
+    assert len(calls) == len(conv.candidates(shape)) + len(bf16)  # another dtype: measured again
     assert len(json.loads(path.read_text())) == 2
 
 

@@ -22,6 +22,10 @@ needs_library = pytest.mark.skipif(
     not onednn.available(), reason=f"oneDNN conv library unavailable: {onednn.reason()}"
 )
 
+needs_bf16 = pytest.mark.skipif(
+    not onednn.bf16_available(), reason=f"no oneDNN bf16 convolutions here: {onednn.bf16_status()[1]}"
+)
+
 RESOLUTIONS = ((88, 200), (264, 600))
 LAYERS = [(hw, i) for hw in RESOLUTIONS for i in range(len(backbone.LAYERS))]
 IDS = [f"{h}x{w}-conv{i + 1}" for (h, w), i in LAYERS]
@@ -88,6 +92,7 @@ def test_fused_relu_is_relu_of_the_conv(hw, layer):
         assert _relative(got, want) < 1e-6
 
 
+@needs_bf16
 @needs_library
 @pytest.mark.parametrize(("name", "dtype"), [("onednn", jnp.bfloat16), ("onednn_bf16", jnp.float32)])
 def test_fused_relu_in_bf16(name, dtype):
@@ -100,6 +105,7 @@ def test_fused_relu_in_bf16(name, dtype):
     assert _relative(dx, dx0) < 1e-6 and _relative(dp["w"], dp0["w"]) < 1e-6
 
 
+@needs_bf16
 @needs_library
 @pytest.mark.parametrize(("hw", "layer"), LAYERS, ids=IDS)
 def test_bf16_within_its_tolerance(hw, layer):
@@ -108,6 +114,7 @@ def test_bf16_within_its_tolerance(hw, layer):
     assert max(errors.values()) > 1e-5, errors  # it did round to bf16 (the switch works)
 
 
+@needs_bf16
 @needs_library
 @pytest.mark.parametrize("layer", range(len(backbone.LAYERS)))
 def test_bf16_model_dtype(layer):
@@ -217,3 +224,30 @@ def test_train_steps_under_onednn_match_xla(smoke_config, corl2017_folder):
     # Adam steps: float noise can flip a ReLU unit (see tests/test_conv.py), hence the looser bounds.
     np.testing.assert_allclose(step_losses, want_losses, rtol=1e-3)
     assert np.linalg.norm(update - want_update) < 2e-2 * np.linalg.norm(want_update)
+
+
+@needs_library
+def test_without_bf16_kernels_the_bf16_layers_use_xla(monkeypatch, caplog):
+    """Where oneDNN has no bf16 convolutions (AVX2 only), a config that asks for them still runs."""
+    shapes = backbone.layer_shapes((88, 200))
+    fp32 = conv.resolve("onednn", shapes, "float32")
+    monkeypatch.setattr(onednn, "bf16_status", lambda: (False, "no bf16 kernels for this CPU"))
+    with caplog.at_level(logging.WARNING, logger=conv.__name__):
+        assert conv.resolve("onednn_bf16", shapes, "float32") == ("xla",) * len(shapes)
+        assert conv.resolve("onednn", shapes, "bfloat16") == ("xla",) * len(shapes)
+    assert "no bf16 kernels for this CPU" in caplog.text and "those layers use 'xla'" in caplog.text
+    assert conv.resolve("onednn", shapes, "float32") == fp32 == ("onednn",) * len(shapes)  # fp32 keeps oneDNN
+    assert "onednn" not in conv.candidates(shapes[0], jnp.bfloat16)
+    assert "onednn" in conv.candidates(shapes[0], jnp.float32)
+
+
+@needs_library
+def test_the_bf16_probe_tells_the_truth():
+    shape = backbone.layer_shapes((88, 200))[1]
+    params, x, _ = conv.example_inputs(shape, jnp.bfloat16, batch=1)
+    run = jax.jit(lambda p, x: conv.conv(p, x, shape.stride, "onednn"))
+    if onednn.bf16_available():
+        assert run(params, x).dtype == jnp.bfloat16
+    else:
+        with pytest.raises(jax.errors.JaxRuntimeError, match="could not create a primitive"):
+            jax.block_until_ready(run(params, x))

@@ -301,12 +301,28 @@ def resolve(value, layer_shapes, dtype, measure=True, batch=AUTO_BATCH, timer=No
     config) 'auto' entries stay 'auto'.
     """
     names = parse(value, [(s.kernel, s.stride) for s in layer_shapes])
+    names = _without_unsupported_bf16(value, names, dtype)
     if not measure:
         return names
     return tuple(
         choose(shape, dtype, batch, timer, path) if name == AUTO else name
         for name, shape in zip(names, layer_shapes, strict=True)
     )
+
+
+def _without_unsupported_bf16(value, names, dtype):
+    """names, with 'xla' for the oneDNN layers that would run bf16 operands where oneDNN cannot."""
+    bf16_model = jnp.dtype(dtype) == jnp.bfloat16
+    unsupported = {"onednn_bf16", "onednn"} if bf16_model else {"onednn_bf16"}
+    if not unsupported & set(names) or onednn.bf16_available():
+        return names
+    log.warning(
+        "config.model.conv_impl=%r with compute_dtype %s: %s; those layers use 'xla'",
+        value,
+        jnp.dtype(dtype).name,
+        onednn.bf16_status()[1],
+    )
+    return tuple("xla" if n in unsupported else n for n in names)
 
 
 class LayerShape(typing.NamedTuple):
@@ -333,9 +349,12 @@ class LayerShape(typing.NamedTuple):
         return 2 * batch * oh * ow * self.out_channels * self.kernel**2 * self.in_channels
 
 
-def candidates(shape):
+def candidates(shape, dtype=jnp.float32):
     """The exact algorithms that can run `shape` here ('auto' picks among these; never INEXACT)."""
-    return tuple(n for n in ALGORITHMS if applies(n, shape.kernel, shape.stride))
+    names = tuple(n for n in ALGORITHMS if applies(n, shape.kernel, shape.stride))
+    if jnp.dtype(dtype) == jnp.bfloat16 and not onednn.bf16_available():
+        names = tuple(n for n in names if n not in ONEDNN)
+    return names
 
 
 def cache_path():
@@ -396,7 +415,7 @@ def choose(shape, dtype, batch=AUTO_BATCH, timer=None, path=None):
     path = cache_path() if path is None else Path(path)
     key = cache_key(shape, dtype, batch)
     cached = _read_cache(path).get(key)
-    if isinstance(cached, dict) and cached.get("choice") in candidates(shape):
+    if isinstance(cached, dict) and cached.get("choice") in candidates(shape, dtype):
         return cached["choice"]
     if jax.process_count() > 1:
         raise ValueError(
@@ -405,7 +424,7 @@ def choose(shape, dtype, batch=AUTO_BATCH, timer=None, path=None):
             "differently; fill the cache in a one-process run first, or name the algorithms"
         )
     timer = timer or measure
-    seconds = {name: float(timer(name, shape, dtype, batch)) for name in candidates(shape)}
+    seconds = {name: float(timer(name, shape, dtype, batch)) for name in candidates(shape, dtype)}
     choice = min(seconds, key=seconds.get)  # ties go to the first, 'xla'
     _write_cache(path, key, {"choice": choice, "seconds": seconds})
     return choice

@@ -10,6 +10,9 @@ CPU custom-call targets, and wraps them in one `jax.custom_vjp` (`conv`).
 `status()` says whether the library loads and why not; `available()` is that
 and a CPU default backend (the targets are CPU-only). When it is not available
 `conv.applies` is False for both names and the model uses XLA's convs.
+`bf16_available()` says whether oneDNN has bf16 convolutions on this CPU
+(AVX-512 or AMX; not AVX2 alone); where it has not, `conv.resolve` gives the
+layers that would run bf16 operands to XLA.
 
 The calls take their shapes from the arrays, so any batch size works, under jit
 or not; under vmap they run one example at a time (vmap_method='sequential').
@@ -95,6 +98,33 @@ def reason():
     if jax.default_backend() != "cpu":
         return f"the default backend is {jax.default_backend()!r}, the oneDNN targets are CPU-only"
     return status().reason
+
+
+@functools.cache
+def bf16_status():
+    """(supported, reason): whether oneDNN creates bf16 convolutions on this CPU.
+
+    oneDNN's bf16 convolution kernels need AVX-512 (or AMX); on a CPU with AVX2 only it cannot
+    create the primitive. Probed once, eagerly, with one tiny forward and backward conv.
+    """
+    if not available():
+        return False, reason()
+    with jax.ensure_compile_time_eval():
+        x, w = jnp.ones((1, 5, 5, 2), jnp.bfloat16), jnp.ones((3, 3, 2, 2), jnp.bfloat16)
+        try:
+            y = forward(x, w, jnp.zeros(2), 1, jnp.float32)
+            g = jnp.ones(y.shape, jnp.bfloat16)
+            dx = backward_data(g, w, (5, 5), 1, jnp.float32)
+            jax.block_until_ready((y, dx, backward_weights(x, g, (3, 3), 1)))
+        except jax.errors.JaxRuntimeError as e:
+            first = str(e).splitlines()[0]
+            return False, f"oneDNN {status().version} has no bf16 convolution for this CPU ({first})"
+    return True, ""
+
+
+def bf16_available():
+    """Whether bf16 operands ('onednn_bf16', or 'onednn' in a bf16 model) can run here."""
+    return bf16_status()[0]
 
 
 def _require():
