@@ -29,9 +29,9 @@ class MetricsWriter:
             self.file.close()
 
 
-def read(workdir, kind=None):
-    """The records of workdir/metrics.jsonl, optionally only those of one kind."""
-    path = Path(workdir) / "metrics.jsonl"
+def read(workdir, kind=None, name="metrics.jsonl"):
+    """The records of workdir/metrics.jsonl (or another file `name` there), optionally of one kind."""
+    path = Path(workdir) / name
     if not path.exists():
         return []
     records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

@@ -208,10 +208,13 @@ def _train_again(sweep, name, workdir, record, suite):
     and compared with the new ones when training ends (`retrained[-1]`: `same_losses`,
     `max_loss_rel_diff`).
     """
+    from jaxdrive import checkpoint
+
     step = record.pop("trained_step")
     print(
-        f"[{sweep}/{name}] trained to step {step}, but {Path(workdir) / 'checkpoints'} has no checkpoint "
-        f"(a folder copied back from an export, or a new machine): training it again to evaluate {suite}",
+        f"[{sweep}/{name}] trained to step {step}, but {checkpoint.checkpoint_dir(workdir)} has no "
+        "checkpoint (a folder copied back from an export, or a new machine): "
+        f"training it again to evaluate {suite}",
         flush=True,
     )
     metrics = Path(workdir) / "metrics.jsonl"
@@ -232,11 +235,10 @@ def _loss_change(workdir, lost):
     """
     from jaxdrive import metrics_writer
 
-    old_path = Path(workdir) / LOST_METRICS.format(step=lost["step"])
-    if not old_path.exists():
+    lost_name = LOST_METRICS.format(step=lost["step"])
+    if not (Path(workdir) / lost_name).exists():
         return {}
-    old = [json.loads(line) for line in old_path.read_text().splitlines() if line.strip()]
-    old = {r["step"]: r["loss"] for r in old if r.get("kind") == "train"}
+    old = {r["step"]: r["loss"] for r in metrics_writer.read(workdir, "train", lost_name)}
     new = {r["step"]: r["loss"] for r in metrics_writer.read(workdir, "train")}
     common = sorted(set(old) & set(new))
     diffs = [abs(new[s] - old[s]) / max(abs(old[s]), 1e-12) for s in common]
