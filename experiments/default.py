@@ -9,6 +9,9 @@ Deviations from `paper`, each a named field:
   lr_schedule                  warm-up then cosine decay, peak learning_rate
   num_train_steps              the budget, in steps of batch 64
   dagger.rounds                DAgger rounds on the coverage routes after training
+  dagger.takeover_distance     4 m: the model may leave the road for the sidewalk
+                               before the expert takes over, so the rounds label
+                               the way back (2 m, the road's edge, gave none)
 Adam, batch 64, the box grid, the heads and the loss are the paper's.
 """
 
@@ -34,6 +37,7 @@ def get_config(arg=None):
     config.dagger.episodes_per_round = 64
     config.dagger.frames_per_episode = 200
     config.dagger.steps_per_round = 400
+    config.dagger.takeover_distance = 4.0
     config.log_every_steps = 10
     config.eval_every_steps = 250
     config.checkpoint_every_steps = 250

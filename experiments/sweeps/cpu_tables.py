@@ -7,18 +7,27 @@ no attention) has SEEDS seeds per variant; the box ablations of Table 3 have
 one seed each and are compared with `attention_s0` on the same episodes.
 Runs are listed in the order they are worth training: a sweep stopped part way
 has the most useful table first.
+
+RECIPE pins what the sweep's first runs were trained with where `default` has
+moved on since, so that every run of the sweep shares one recipe: DAgger's
+takeover distance was 2 m until 2026-12-17 (`default` now lets the model go
+4 m off its lane before the expert takes over; results/default/levers.md, run G).
 """
 
 from experiments.paper import BOX_TYPES
 
 SEEDS = (0, 1)
+RECIPE = {"dagger.takeover_distance": 2.0}
 
 
 def sweep(add):
+    def add_run(name, experiment, **overrides):
+        add(name, experiment, **RECIPE, **overrides)
+
     for seed in SEEDS:
-        add(f"attention_s{seed}", "default", seed=seed)
-        add(f"no_attention_s{seed}", "default", seed=seed, **{"model.variant": "no_attention"})
+        add_run(f"attention_s{seed}", "default", seed=seed)
+        add_run(f"no_attention_s{seed}", "default", seed=seed, **{"model.variant": "no_attention"})
     for box_type in BOX_TYPES:
         kept = tuple(t for t in BOX_TYPES if t != box_type)
-        add(f"no_{box_type}_s0", "default", seed=0, **{"model.box_types": kept})
-    add("independent_rois_s0", "default", seed=0, **{"model.variant": "independent_rois"})
+        add_run(f"no_{box_type}_s0", "default", seed=0, **{"model.box_types": kept})
+    add_run("independent_rois_s0", "default", seed=0, **{"model.variant": "independent_rois"})
