@@ -24,7 +24,7 @@ def layer_timings(hw, batch, calls):
     """{layer: {algorithm: {forward_ms, forward_backward_ms, *_gflop_per_s}}} at input `hw`."""
     import jax.numpy as jnp
 
-    from jaxdrive.models import backbone, conv, onednn
+    from jaxdrive.models import backbone, conv
 
     out = {}
     for i, shape in enumerate(backbone.layer_shapes(hw)):
@@ -32,7 +32,9 @@ def layer_timings(hw, batch, calls):
         flops = shape.flops(batch)
         rows = {}
         inexact = tuple(
-            n for n in conv.INEXACT if conv.applies(n, shape.kernel, shape.stride) and onednn.bf16_available()
+            n
+            for n in conv.INEXACT
+            if conv.applies(n, shape.kernel, shape.stride) and conv.runs_here_in(n, jnp.float32)
         )
         for name in conv.candidates(shape) + inexact:
             fwd = conv.time_fn(conv.forward_fn(name, shape), (params, x), calls)

@@ -310,11 +310,16 @@ def resolve(value, layer_shapes, dtype, measure=True, batch=AUTO_BATCH, timer=No
     )
 
 
+def runs_here_in(name, dtype):
+    """False where `name` would run bf16 operands ('onednn_bf16', or 'onednn' in a bf16 model)
+    and oneDNN has no bf16 convolutions on this CPU (AVX2 only); True otherwise."""
+    bf16_operands = name == "onednn_bf16" or (name in ONEDNN and jnp.dtype(dtype) == jnp.bfloat16)
+    return not bf16_operands or onednn.bf16_available()
+
+
 def _without_unsupported_bf16(value, names, dtype):
     """names, with 'xla' for the oneDNN layers that would run bf16 operands where oneDNN cannot."""
-    bf16_model = jnp.dtype(dtype) == jnp.bfloat16
-    unsupported = {"onednn_bf16", "onednn"} if bf16_model else {"onednn_bf16"}
-    if not unsupported & set(names) or onednn.bf16_available():
+    if all(runs_here_in(n, dtype) for n in names):
         return names
     log.warning(
         "config.model.conv_impl=%r with compute_dtype %s: %s; those layers use 'xla'",
@@ -322,7 +327,7 @@ def _without_unsupported_bf16(value, names, dtype):
         jnp.dtype(dtype).name,
         onednn.bf16_status()[1],
     )
-    return tuple("xla" if n in unsupported else n for n in names)
+    return tuple(n if runs_here_in(n, dtype) else "xla" for n in names)
 
 
 class LayerShape(typing.NamedTuple):
@@ -351,10 +356,7 @@ class LayerShape(typing.NamedTuple):
 
 def candidates(shape, dtype=jnp.float32):
     """The exact algorithms that can run `shape` here ('auto' picks among these; never INEXACT)."""
-    names = tuple(n for n in ALGORITHMS if applies(n, shape.kernel, shape.stride))
-    if jnp.dtype(dtype) == jnp.bfloat16 and not onednn.bf16_available():
-        names = tuple(n for n in names if n not in ONEDNN)
-    return names
+    return tuple(n for n in ALGORITHMS if applies(n, shape.kernel, shape.stride) and runs_here_in(n, dtype))
 
 
 def cache_path():
