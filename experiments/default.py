@@ -12,6 +12,9 @@ Deviations from `paper`, each a named field:
   dagger.takeover_distance     4 m: the model may leave the road for the sidewalk
                                before the expert takes over, so the rounds label
                                the way back (2 m, the road's edge, gave none)
+  max_checkpoints_to_keep      every checkpoint of the run (10 at 250-step spacing,
+                               86 MB each), so one run gives a learning curve;
+                               training is unchanged
 Adam, batch 64, the box grid, the heads and the loss are the paper's.
 """
 
@@ -41,5 +44,6 @@ def get_config(arg=None):
     config.log_every_steps = 10
     config.eval_every_steps = 250
     config.checkpoint_every_steps = 250
+    config.max_checkpoints_to_keep = 12
     config.eval_batches = 10
     return config
