@@ -12,9 +12,9 @@ Deviations from `paper`, each a named field:
   dagger.takeover_distance     4 m: the model may leave the road for the sidewalk
                                before the expert takes over, so the rounds label
                                the way back (2 m, the road's edge, gave none)
-  max_checkpoints_to_keep      every checkpoint of the run (10 at 250-step spacing,
-                               86 MB each), so one run gives a learning curve;
-                               training is unchanged
+  max_checkpoints_to_keep      every checkpoint of the run (11, 86 MB each: every
+                               250 steps, round 2's first step and the last), so
+                               one run gives a learning curve; training is unchanged
 Adam, batch 64, the box grid, the heads and the loss are the paper's.
 """
 
