@@ -493,7 +493,7 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
 
 
 # What `export` copies of a run: enough to rebuild the report, no checkpoints or data.
-EXPORTED = ("run.json", "metrics.jsonl", "eval/*/results.json", "eval/*/results.md",
+EXPORTED = ("run.json", "metrics.jsonl", "metrics.lost_*.jsonl", "eval/*/results.json", "eval/*/results.md",
             "eval/*/explanations/figure5.png", "eval/*/explanations/faithfulness.json",
             "eval/*/explanations/faithfulness.md")  # fmt: skip
 

@@ -204,9 +204,9 @@ def _train_again(sweep, name, workdir, record, suite):
 
     That is a run folder copied back from an export (results, no checkpoints) or left by a
     machine that was replaced. The run is trained again from step 0, from the same config and
-    seed; its old training metrics are kept as metrics.lost_<step>.jsonl
-    and compared with the new ones when training ends (`retrained[-1]`: `same_losses`,
-    `max_loss_rel_diff`).
+    seed; its old training metrics are kept as metrics.lost_<step>.jsonl (`retrained[-1].metrics`;
+    metrics.lost_<step>.<n>.jsonl when trained again a second time) and compared with the new ones
+    when training ends (`retrained[-1]`: `same_losses`, `max_loss_rel_diff`).
     """
     from jaxdrive import checkpoint
 
@@ -217,10 +217,12 @@ def _train_again(sweep, name, workdir, record, suite):
         f"training it again to evaluate {suite}",
         flush=True,
     )
-    metrics = Path(workdir) / "metrics.jsonl"
-    if metrics.exists():
-        metrics.rename(Path(workdir) / LOST_METRICS.format(step=step))
     lost = {"step": step, "train_wall_s": record.pop("train_wall_s", None)}
+    metrics = Path(workdir) / "metrics.jsonl"
+    if metrics.exists():  # a run trained again twice keeps both earlier trainings' metrics
+        name, copies = LOST_METRICS.format(step=step), len(record.get("retrained", []))
+        lost["metrics"] = name if copies == 0 else name.replace(".jsonl", f".{copies}.jsonl")
+        metrics.rename(Path(workdir) / lost["metrics"])
     lost["suites_driven_before"] = sorted({part[0] for part in record.get("evaluated_parts", [])})
     lost["at"] = time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime())
     record["retrained"] = record.get("retrained", []) + [lost]
@@ -235,7 +237,7 @@ def _loss_change(workdir, lost):
     """
     from jaxdrive import metrics_writer
 
-    lost_name = LOST_METRICS.format(step=lost["step"])
+    lost_name = lost.get("metrics", LOST_METRICS.format(step=lost["step"]))
     if not (Path(workdir) / lost_name).exists():
         return {}
     old = {r["step"]: r["loss"] for r in metrics_writer.read(workdir, "train", lost_name)}

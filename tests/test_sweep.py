@@ -181,3 +181,19 @@ def test_a_run_whose_checkpoints_are_gone_is_trained_again_for_a_new_suite(tmp_p
     # Now it has a checkpoint: a third suite is driven, not trained.
     sweep.run_sweep("tiny", tmp_path, {}, {"suite": "ablation"}, only=("attention",))
     assert trained == ["attention"] and driven == ["random", "ablation"]
+
+    # Exported and copied back to a new machine: trained a second time, both earlier trainings'
+    # metrics are kept (and exported), the first one's under its original name.
+    exported = report.export("tiny", tmp_path, tmp_path / "export" / "tiny")
+    assert (exported / "attention" / "metrics.lost_12.jsonl").exists()
+    assert not (exported / "attention" / "checkpoints").exists()
+    first = (workdir / "metrics.lost_12.jsonl").read_text()
+    losses[:] = [{**r, "loss": 2 * r["loss"]} for r in losses]  # the new machine's training differs
+    copy = tmp_path / "export" / "tiny" / "attention"
+    sweep.run_sweep("tiny", tmp_path / "export", {}, {"suite": "corl2017"}, only=("attention",))
+    assert trained == ["attention", "attention"]
+    record = json.loads((copy / "run.json").read_text())
+    kept = [e.get("metrics") for e in record["retrained"]]
+    assert kept == ["metrics.lost_12.jsonl", "metrics.lost_12.1.jsonl"]
+    assert (copy / "metrics.lost_12.jsonl").read_text() == first
+    assert not record["retrained"][1]["same_losses"] and record["retrained"][1]["max_loss_rel_diff"] == 1.0
