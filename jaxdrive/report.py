@@ -287,13 +287,28 @@ def _success_bars(result, path, title):
     return True
 
 
-def _curves(runs, path):
+def metrics_path(run, suite):
+    """The metrics of the training whose checkpoint drove `suite` (the fixed suites unless random).
+
+    A run trained again since (its checkpoints lost) has its first training's metrics under
+    the name its `retrained` entry gives, and the suites it drove before then came from that.
+    """
+    from jaxdrive import sweep
+
+    reported = {suite} if suite == suites.RANDOM else set(FIXED_SUITES)
+    for entry in run.record.get("retrained", []):
+        if reported & set(entry.get("suites_driven_before", [])):
+            return run.workdir / entry.get("metrics", sweep.LOST_METRICS.format(step=entry["step"]))
+    return run.workdir / "metrics.jsonl"
+
+
+def _curves(runs, path, suite):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for run in runs:
-        metrics_path = run.workdir / "metrics.jsonl"
-        if not metrics_path.exists():
+        source = metrics_path(run, suite)
+        if not source.exists():
             continue
-        rows = [json.loads(x) for x in metrics_path.read_text().splitlines()]
+        rows = [json.loads(x) for x in source.read_text().splitlines()]
         for ax, kind in zip(axes, ("train", "validation"), strict=True):
             pts = [(r["step"], r["loss"]) for r in rows if r["kind"] == kind and "loss" in r]
             if pts:
@@ -478,7 +493,7 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
     (out / "results.json").write_text(json.dumps(payload, indent=1))
 
     lines += _faithfulness_lines(runs, suite)
-    _curves(runs, out / "curves.png")
+    _curves(runs, out / "curves.png", suite)
     lines += ["## Training curves", "", "![curves](curves.png)", "",
               "## Attention (paper Figure 5 style: follow, left, right, straight)", ""]  # fmt: skip
     for run in runs:

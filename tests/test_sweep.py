@@ -176,6 +176,9 @@ def test_a_run_whose_checkpoints_are_gone_is_trained_again_for_a_new_suite(tmp_p
     (workdir / "run.json").write_text(json.dumps(parted))
     text = report.write_report("tiny", tmp_path, "smoke").read_text()
     assert "`attention` was trained again" in text and "up to 20.0%" in text and "(`smoke`)" in text
+    run = next(r for r in report.load_runs(tmp_path / "tiny", "smoke") if r.name == "attention")
+    assert report.metrics_path(run, "smoke").name == "metrics.lost_12.jsonl"  # smoke was driven before
+    assert report.metrics_path(run, "random").name == "metrics.jsonl"
     (workdir / "run.json").write_text(json.dumps(record))
 
     # Now it has a checkpoint: a third suite is driven, not trained.
