@@ -57,14 +57,17 @@ def variant_of(run_name):
     return SEED_SUFFIX.sub("", run_name)
 
 
-def load_runs(sweep_dir, suite):
-    """Runs of the sweep with closed-loop episodes at their trained step, in the sweep's order."""
+def load_runs(sweep_dir, suite, seed=0):
+    """Runs of the sweep with closed-loop episodes at their trained step, in the sweep's order.
+
+    seed: the routes of suite random that are reported (runs driven with others are left out).
+    """
     runs = []
     for record_path in Path(sweep_dir).glob("*/run.json"):
         workdir = record_path.parent
         record = json.loads(record_path.read_text())
         names = [suite] if suite == suites.RANDOM else FIXED_SUITES
-        driven = metrics.driven_episodes(workdir, record.get("trained_step"), names)
+        driven = metrics.driven_episodes(workdir, record.get("trained_step"), names, seed)
         if driven:
             results = {p.parent.name: json.loads(p.read_text()) for p in workdir.glob("eval/*/results.json")}
             episodes = {metrics.episode_id(e): e for e in driven}
@@ -423,17 +426,24 @@ def _faithfulness_lines(runs, suite):
     ]
 
 
-def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
-    """Writes ROOT/<sweep>/report/report.md (and results.json and pictures); returns its path."""
+def write_report(sweep, root="workdirs/sweeps", suite="corl2017", seed=0):
+    """Writes ROOT/<sweep>/report/report.md (and results.json and pictures); returns its path.
+
+    Suite random goes to report/random/, with the runs that drove the routes of `seed`.
+    """
     sweep_dir = Path(root) / sweep
     out = sweep_dir / "report"
     if suite == suites.RANDOM:  # other routes, so a report of its own beside the fixed suites' one
         out = out / suites.RANDOM
     out.mkdir(parents=True, exist_ok=True)
-    runs = load_runs(sweep_dir, suite)
-    lines = [f"# Sweep `{sweep}`: {len(runs)} run(s) with closed-loop results, suite `{suite}`", ""]
+    seed = int(seed) if suite == suites.RANDOM else 0
+    runs = load_runs(sweep_dir, suite, seed)
+    named = f"suite `{suite}`" + (f", seed {seed}" if suite == suites.RANDOM else "")
+    lines = [f"# Sweep `{sweep}`: {len(runs)} run(s) with closed-loop results, {named}", ""]
     if not runs:
-        lines.append(f"No run has closed-loop results yet: run `make sweep SWEEP={sweep}` first.")
+        drive = f"make sweep SWEEP={sweep}"
+        drive += f" SUITE={suite} ARGS=--seed={seed}" if suite == suites.RANDOM else ""
+        lines.append(f"No run has closed-loop results yet: run `{drive}` first.")
         (out / "report.md").write_text("\n".join(lines) + "\n")
         return out / "report.md"
     variants = group_variants(runs)
@@ -458,9 +468,8 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017"):
     lines += _retrained_lines(runs)
 
     if suite == suites.RANDOM:
-        seeds = {r.name: r.results[suite].get("seed") for r in runs}  # other seeds: other routes
         ids = sorted({i for r in runs for i in r.episodes})
-        tables = {"random": (table(variants, ids, random_rows()), "random", f"Random routes (seeds {seeds})")}
+        tables = {"random": (table(variants, ids, random_rows()), "random", f"Random routes (seed {seed})")}
     else:
         table4_ids = suites.episode_ids(suites.get_suite("corl2017"))
         ablation_ids = suites.episode_ids(suites.get_suite("ablation"))
@@ -536,7 +545,7 @@ def main(argv):
     from absl import flags
 
     f = flags.FLAGS
-    print(f"Report: {write_report(f.sweep, f.root, f.suite)}")
+    print(f"Report: {write_report(f.sweep, f.root, f.suite, f.seed)}")
     if f.export:
         print(f"Exported to {export(f.sweep, f.root, f.export)}")
 
@@ -549,5 +558,6 @@ if __name__ == "__main__":
     flags.DEFINE_string("sweep", None, "Sweep name.", required=True)
     flags.DEFINE_string("root", "workdirs/sweeps", "Where the sweep's runs are.")
     flags.DEFINE_string("suite", "corl2017", "Which suite's results to report.")
+    flags.DEFINE_integer("seed", 0, "Suite random: the routes' seed to report (as driven with --seed).")
     flags.DEFINE_string("export", None, "Also copy the report and the runs' results (no checkpoints) here.")
     errors.run(main)

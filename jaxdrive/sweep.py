@@ -266,7 +266,7 @@ def main(argv):
     from jaxdrive import report
 
     if index == 0 and not f.train_only:
-        print(f"Report: {report.write_report(f.sweep, f.root, f.suite)}")
+        print(f"Report: {report.write_report(f.sweep, f.root, f.suite, f.seed)}")
 
 
 if __name__ == "__main__":

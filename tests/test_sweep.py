@@ -58,7 +58,7 @@ def test_tiny_sweep_reports_both_runs_and_skips_them_on_rerun(tmp_path, capsys):
     assert out.count("trained to step 12: skipped") == 2 and out.count("evaluated: skipped") == 2
 
 
-def _handmade_run(sweep_dir, name, successes, suite="ablation"):
+def _handmade_run(sweep_dir, name, successes, suite="ablation", seed=0):
     """A finished run folder: run.json and its suite's results.json (ids from that suite)."""
     from jaxdrive.evaluation import suites
 
@@ -70,7 +70,7 @@ def _handmade_run(sweep_dir, name, successes, suite="ablation"):
         {"task": t, "town": town, "weather": w, "index": i, "success": bool(s)}
         for (t, town, w, i), s in zip(ids, successes, strict=True)
     ]
-    results = {"step": 7, "seed": 0, "variant": "attention", "device": "cpu", "episodes": episodes}
+    results = {"step": 7, "seed": seed, "variant": "attention", "device": "cpu", "episodes": episodes}
     (workdir / "eval" / suite / "results.json").write_text(json.dumps(results))
 
 
@@ -107,6 +107,20 @@ def test_the_random_suite_gets_a_report_of_its_own(tmp_path):
     assert own == sweep_dir / "report" / "random" / "report.md"
     assert "suite `corl2017`" in fixed.read_text() and "suite `random`" in own.read_text()
     assert "Random routes" in own.read_text() and "Random routes" not in fixed.read_text()
+
+
+def test_the_random_report_holds_the_runs_of_its_seed_only(tmp_path):
+    """Other seeds are other routes under the same episode ids: never paired with each other."""
+    sweep_dir = tmp_path / "handmade"
+    _handmade_run(sweep_dir, "good_s0", [1] * 24, suite="random", seed=7)
+    _handmade_run(sweep_dir, "bad_s0", [0] * 24, suite="random", seed=7)
+    _handmade_run(sweep_dir, "other_s0", [1] * 24, suite="random", seed=3)
+    text = report.write_report("handmade", tmp_path, "random", seed=7).read_text()
+    assert "2 run(s) with closed-loop results, suite `random`, seed 7" in text
+    assert "| good |" in text and "| bad |" in text and "other" not in text
+    assert "+100 [" in text.split("## Summary")[1]  # good - bad (name order), every episode paired
+    none = report.write_report("handmade", tmp_path, "random").read_text()  # seed 0: none drove it
+    assert "0 run(s)" in none and "ARGS=--seed=0" in none
 
 
 def test_a_run_stopped_by_sigterm_is_not_taken_as_trained(tmp_path, monkeypatch):

@@ -200,8 +200,11 @@ def episode_id(result):
     return (result["task"], result["town"], int(result["weather"]), int(result["index"]))
 
 
-def driven_episodes(workdir, step, suite_names):
+def driven_episodes(workdir, step, suite_names, seed=0):
     """Episodes checkpoint `step` of `workdir` drove in the given suites (eval/<suite>/results.json).
+
+    seed: the random suite's routes (the fixed suites are saved with seed 0); results
+    driven with another seed are other routes under the same episode ids, so left out.
 
     The fixed suites share episodes (ablation is a part of corl2017), and the
     simulator is deterministic given an episode's key, which depends on the
@@ -214,7 +217,7 @@ def driven_episodes(workdir, step, suite_names):
         if not path.exists():
             continue
         other = json.loads(path.read_text())
-        if other.get("step") == step and other.get("seed", 0) == 0 and other.get("variant") != "expert":
+        if other.get("step") == step and other.get("seed", 0) == seed and other.get("variant") != "expert":
             found = merge_episodes(found, other.get("episodes", []))
     return found
 
