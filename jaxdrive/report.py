@@ -206,16 +206,20 @@ def _markdown_table(result, kind, title):
         "| " + " | ".join(header) + " | " + " | ".join(names) + " |",
         "|" + " --- |" * (len(header) + len(names)),
     ]
+    referenced = False
     for key, label in result["rows"] + [("average", average)]:
         cells = []
         for name in names:
             e = result["cells"][name].get(key)
             ours = "-" if e is None else e.text()
             ref = _paper_value(kind, name, key)
+            referenced |= ref is not None
             cells.append(ours if ref is None else f"{ours} ({ref})")
         if any(c != "-" for c in cells):
             lines.append("| " + " | ".join(label) + " | " + " | ".join(cells) + " |")
-    lines += ["", "In round brackets: the paper's CARLA number for that variant, where it has one.", ""]
+    lines.append("")
+    if referenced:  # the random suite's routes are not the paper's: nothing to set beside them
+        lines += ["In round brackets: the paper's CARLA number for that variant, where it has one.", ""]
     if result["differences"]:
         reference = names[0]
         diff_names = list(result["differences"])

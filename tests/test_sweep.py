@@ -107,6 +107,18 @@ def test_the_random_suite_gets_a_report_of_its_own(tmp_path):
     assert own == sweep_dir / "report" / "random" / "report.md"
     assert "suite `corl2017`" in fixed.read_text() and "suite `random`" in own.read_text()
     assert "Random routes" in own.read_text() and "Random routes" not in fixed.read_text()
+    assert "CARLA number" not in own.read_text()  # no paper number for random routes
+
+
+def test_the_papers_carla_numbers_stand_beside_ours(tmp_path):
+    sweep_dir = tmp_path / "handmade"
+    _handmade_run(sweep_dir, "attention_s0", [1] * 10)  # the ablation suite's 10 straight episodes
+    _handmade_run(sweep_dir, "independent_rois_s0", [1] * 10)
+    text = report.write_report("handmade", tmp_path, "corl2017").read_text()
+    ablation = text.split("## Box ablation")[1].split("##")[0]
+    assert "| Straight | 100 [100, 100] (100) | 100 [100, 100] (100) |" in ablation
+    assert "| **Average** | 100 [100, 100] (95) | 100 [100, 100] (58) |" in ablation  # mean of 4 tasks
+    assert "the paper's CARLA number" in ablation
 
 
 def test_the_random_report_holds_the_runs_of_its_seed_only(tmp_path):
