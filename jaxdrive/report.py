@@ -294,19 +294,31 @@ def _success_bars(result, path, title):
     return True
 
 
-def metrics_path(run, suite):
-    """The metrics of the training whose checkpoint drove `suite` (the fixed suites unless random).
+def _reported(suite):
+    """The suite folders a report of `suite` reads: random alone, or the fixed suites."""
+    return {suite} if suite == suites.RANDOM else set(FIXED_SUITES)
 
-    A run trained again since (its checkpoints lost) has its first training's metrics under
-    the name its `retrained` entry gives, and the suites it drove before then came from that.
+
+def _earlier_training(run, suite):
+    """The `retrained` entry of the lost training whose checkpoint drove `suite`; None: the current one.
+
+    A run trained again (its checkpoints lost) keeps, per earlier training, its metrics
+    and wall time; the suites it drove before then came from that training's checkpoint.
     """
+    reported = _reported(suite)
+    entries = run.record.get("retrained", [])
+    earlier = [e for e in entries if reported & set(e.get("suites_driven_before", []))]
+    return earlier[0] if earlier else None
+
+
+def metrics_path(run, suite):
+    """The metrics of the training whose checkpoint drove `suite` (the fixed suites unless random)."""
     from jaxdrive import sweep
 
-    reported = {suite} if suite == suites.RANDOM else set(FIXED_SUITES)
-    for entry in run.record.get("retrained", []):
-        if reported & set(entry.get("suites_driven_before", [])):
-            return run.workdir / entry.get("metrics", sweep.LOST_METRICS.format(step=entry["step"]))
-    return run.workdir / "metrics.jsonl"
+    entry = _earlier_training(run, suite)
+    if entry is None:
+        return run.workdir / "metrics.jsonl"
+    return run.workdir / entry.get("metrics", sweep.LOST_METRICS.format(step=entry["step"]))
 
 
 def _curves(runs, path, suite):
@@ -350,10 +362,14 @@ def _retrained_lines(runs):
     return lines + [""] if lines else []
 
 
-def _hours(run):
-    train = run.record.get("train_wall_s")
+def _hours(run, suite):
+    """Training and driving hours of the checkpoint that drove the reported suite(s)."""
+    entry = _earlier_training(run, suite)
+    train = run.record.get("train_wall_s") if entry is None else entry.get("train_wall_s")
     evaluate = 0.0
-    for results in run.results.values():
+    for name, results in run.results.items():
+        if name not in _reported(suite):  # another suite's, or the expert's
+            continue
         timing = results.get("timing") or {}
         evaluate += timing.get("wall_s_all_parts", timing.get("wall_s", 0.0))
     return (None if train is None else train / 3600), evaluate / 3600
@@ -461,7 +477,7 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017", seed=0):
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for run in runs:
-        train_h, eval_h = _hours(run)
+        train_h, eval_h = _hours(run, suite)
         devices = {results.get("device") for results in run.results.values()}
         lines.append(
             f"| {run.name} | {run.record['experiment']} | {run.record.get('trained_step')} | {run.variant} | "

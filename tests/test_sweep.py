@@ -205,6 +205,7 @@ def test_a_run_whose_checkpoints_are_gone_is_trained_again_for_a_new_suite(tmp_p
     run = next(r for r in report.load_runs(tmp_path / "tiny", "smoke") if r.name == "attention")
     assert report.metrics_path(run, "smoke").name == "metrics.lost_12.jsonl"  # smoke was driven before
     assert report.metrics_path(run, "random").name == "metrics.jsonl"
+    assert "| attention | smoke | 12 | attention | 1 | 0.01 |" in text  # the first training's 30 s
     (workdir / "run.json").write_text(json.dumps(record))
 
     # Now it has a checkpoint: a third suite is driven, not trained.
