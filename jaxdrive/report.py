@@ -66,8 +66,7 @@ def load_runs(sweep_dir, suite, seed=0):
     for record_path in Path(sweep_dir).glob("*/run.json"):
         workdir = record_path.parent
         record = json.loads(record_path.read_text())
-        names = [suite] if suite == suites.RANDOM else FIXED_SUITES
-        driven = metrics.driven_episodes(workdir, record.get("trained_step"), names, seed)
+        driven = metrics.driven_episodes(workdir, record.get("trained_step"), _reported(suite), seed)
         if driven:
             results = {p.parent.name: json.loads(p.read_text()) for p in workdir.glob("eval/*/results.json")}
             episodes = {metrics.episode_id(e): e for e in driven}
@@ -296,7 +295,7 @@ def _success_bars(result, path, title):
 
 def _reported(suite):
     """The suite folders a report of `suite` reads: random alone, or the fixed suites."""
-    return {suite} if suite == suites.RANDOM else set(FIXED_SUITES)
+    return (suite,) if suite == suites.RANDOM else FIXED_SUITES
 
 
 def _earlier_training(run, suite):
@@ -305,7 +304,7 @@ def _earlier_training(run, suite):
     A run trained again (its checkpoints lost) keeps, per earlier training, its metrics
     and wall time; the suites it drove before then came from that training's checkpoint.
     """
-    reported = _reported(suite)
+    reported = set(_reported(suite))
     entries = run.record.get("retrained", [])
     earlier = [e for e in entries if reported & set(e.get("suites_driven_before", []))]
     return earlier[0] if earlier else None
@@ -366,9 +365,9 @@ def _hours(run, suite):
     """Training and driving hours of the checkpoint that drove the reported suite(s)."""
     entry = _earlier_training(run, suite)
     train = run.record.get("train_wall_s") if entry is None else entry.get("train_wall_s")
-    evaluate = 0.0
+    evaluate, reported = 0.0, _reported(suite)
     for name, results in run.results.items():
-        if name not in _reported(suite):  # another suite's, or the expert's
+        if name not in reported:  # another suite's, or the expert's
             continue
         timing = results.get("timing") or {}
         evaluate += timing.get("wall_s_all_parts", timing.get("wall_s", 0.0))

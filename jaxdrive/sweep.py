@@ -220,8 +220,8 @@ def _train_again(sweep, name, workdir, record, suite):
     lost = {"step": step, "train_wall_s": record.pop("train_wall_s", None)}
     metrics = Path(workdir) / "metrics.jsonl"
     if metrics.exists():  # a run trained again twice keeps both earlier trainings' metrics
-        name, copies = LOST_METRICS.format(step=step), len(record.get("retrained", []))
-        lost["metrics"] = name if copies == 0 else name.replace(".jsonl", f".{copies}.jsonl")
+        lost_name, copies = LOST_METRICS.format(step=step), len(record.get("retrained", []))
+        lost["metrics"] = lost_name if copies == 0 else lost_name.replace(".jsonl", f".{copies}.jsonl")
         metrics.rename(Path(workdir) / lost["metrics"])
     lost["suites_driven_before"] = sorted({part[0] for part in record.get("evaluated_parts", [])})
     lost["at"] = time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime())
