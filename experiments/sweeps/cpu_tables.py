@@ -16,7 +16,7 @@ takeover distance was 2 m until 2026-12-17 (`default` now lets the model go
 
 from experiments.paper import BOX_TYPES
 
-SEEDS = (0, 1)
+SEEDS = (0, 1, 2)
 RECIPE = {"dagger.takeover_distance": 2.0}
 
 
