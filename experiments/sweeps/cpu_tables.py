@@ -4,7 +4,8 @@ Every run is the `default` recipe (88 x 200, coverage routes, warm-up/cosine
 schedule, 2 DAgger rounds, the same collected data) and changes only what its
 name says: the variant, the box types, or the seed. Table 4 (attention against
 no attention) has SEEDS seeds per variant; the box ablations of Table 3 have
-one seed each and are compared with `attention_s0` on the same episodes.
+ABLATION_SEEDS seeds each (every ablation's seed 0 first, then its seed 1) and
+are compared with `attention`'s seeds on the same episodes.
 Runs are listed in the order they are worth training: a sweep stopped part way
 has the most useful table first.
 
@@ -17,6 +18,7 @@ takeover distance was 2 m until 2026-12-17 (`default` now lets the model go
 from experiments.paper import BOX_TYPES
 
 SEEDS = (0, 1, 2)
+ABLATION_SEEDS = (0, 1)
 RECIPE = {"dagger.takeover_distance": 2.0}
 
 
@@ -27,7 +29,8 @@ def sweep(add):
     for seed in SEEDS:
         add_run(f"attention_s{seed}", "default", seed=seed)
         add_run(f"no_attention_s{seed}", "default", seed=seed, **{"model.variant": "no_attention"})
-    for box_type in BOX_TYPES:
-        kept = tuple(t for t in BOX_TYPES if t != box_type)
-        add_run(f"no_{box_type}_s0", "default", seed=0, **{"model.box_types": kept})
-    add_run("independent_rois_s0", "default", seed=0, **{"model.variant": "independent_rois"})
+    for seed in ABLATION_SEEDS:
+        for box_type in BOX_TYPES:
+            kept = tuple(t for t in BOX_TYPES if t != box_type)
+            add_run(f"no_{box_type}_s{seed}", "default", seed=seed, **{"model.box_types": kept})
+        add_run(f"independent_rois_s{seed}", "default", seed=seed, **{"model.variant": "independent_rois"})
