@@ -28,6 +28,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from jaxdrive import configs, metrics_writer  # noqa: E402
+from jaxdrive import workdir as workdir_lib  # noqa: E402
 from jaxdrive.errors import ConfigError  # noqa: E402
 from jaxdrive.evaluation import metrics, stats, suites  # noqa: E402
 from jaxdrive.evaluation import paper_results as paper  # noqa: E402
@@ -42,15 +44,18 @@ class Run:
     name: str
     variant: str
     workdir: Path
-    record: dict  # run.json
+    record: workdir_lib.RunRecord
     results: dict  # suite folder name -> its results.json
     episodes: dict  # episode id -> result
 
     def eval_file(self, suite, relative):
         """eval/<suite>/<relative> of the run, else the first other suite's, else None."""
-        candidates = [self.workdir / "eval" / suite / relative]
-        candidates += sorted(self.workdir.glob(f"eval/*/{relative}"))
-        return next((p for p in candidates if p.exists()), None)
+        return workdir_lib.eval_file(self.workdir, suite, relative)
+
+    def metrics_path(self, suite):
+        """The metrics of the training whose checkpoint drove `suite` (None: none were kept)."""
+        name = self.record.metrics_file(_reported(suite))
+        return None if name is None else self.workdir / name
 
 
 def variant_of(run_name):
@@ -63,23 +68,20 @@ def load_runs(sweep_dir, suite, seed=0):
     seed: the routes of suite random that are reported (runs driven with others are left out).
     """
     runs = []
-    for record_path in Path(sweep_dir).glob("*/run.json"):
-        workdir = record_path.parent
-        record = json.loads(record_path.read_text())
-        driven = metrics.driven_episodes(workdir, record.get("trained_step"), _reported(suite), seed)
+    for workdir in workdir_lib.run_dirs(sweep_dir):
+        record = workdir_lib.RunRecord.load(workdir)
+        driven = workdir_lib.driven_episodes(workdir, record.trained_step, _reported(suite), seed)
         if driven:
-            results = {p.parent.name: json.loads(p.read_text()) for p in workdir.glob("eval/*/results.json")}
-            episodes = {metrics.episode_id(e): e for e in driven}
-            runs.append(Run(record["name"], variant_of(record["name"]), workdir, record, results, episodes))
+            episodes = {workdir_lib.episode_id(e): e for e in driven}
+            results = workdir_lib.suite_results(workdir)
+            runs.append(Run(record.name, variant_of(record.name), workdir, record, results, episodes))
     order = _sweep_order(sweep_dir)
     return sorted(runs, key=lambda r: order.get(r.name, (1, r.name)))
 
 
 def _sweep_order(sweep_dir):
-    from jaxdrive import sweep
-
     try:
-        return {r.name: (0, i) for i, r in enumerate(sweep.load_sweep(Path(sweep_dir).name))}
+        return {r.name: (0, i) for i, r in enumerate(configs.load_sweep(Path(sweep_dir).name))}
     except ConfigError:  # a sweep folder without a module: alphabetical
         return {}
 
@@ -298,35 +300,13 @@ def _reported(suite):
     return (suite,) if suite == suites.RANDOM else FIXED_SUITES
 
 
-def _earlier_training(run, suite):
-    """The `retrained` entry of the lost training whose checkpoint drove `suite`; None: the current one.
-
-    A run trained again (its checkpoints lost) keeps, per earlier training, its metrics
-    and wall time; the suites it drove before then came from that training's checkpoint.
-    """
-    reported = set(_reported(suite))
-    entries = run.record.get("retrained", [])
-    earlier = [e for e in entries if reported & set(e.get("suites_driven_before", []))]
-    return earlier[0] if earlier else None
-
-
-def metrics_path(run, suite):
-    """The metrics of the training whose checkpoint drove `suite` (the fixed suites unless random)."""
-    from jaxdrive import sweep
-
-    entry = _earlier_training(run, suite)
-    if entry is None:
-        return run.workdir / "metrics.jsonl"
-    return run.workdir / entry.get("metrics", sweep.LOST_METRICS.format(step=entry["step"]))
-
-
 def _curves(runs, path, suite):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for run in runs:
-        source = metrics_path(run, suite)
-        if not source.exists():
+        source = run.metrics_path(suite)
+        if source is None or not source.exists():
             continue
-        rows = [json.loads(x) for x in source.read_text().splitlines()]
+        rows = metrics_writer.read(run.workdir, name=source.name)
         for ax, kind in zip(axes, ("train", "validation"), strict=True):
             pts = [(r["step"], r["loss"]) for r in rows if r["kind"] == kind and "loss" in r]
             if pts:
@@ -347,13 +327,13 @@ def _retrained_lines(runs):
     """A line per run trained again (checkpoints lost) whose new losses differ from its first training's."""
     lines = []
     for run in runs:
-        for entry in run.record.get("retrained", []):
-            if entry.get("same_losses", True):
+        for lost in run.record.retrained:
+            if lost.same_losses in (None, True):
                 continue
-            before = ", ".join(f"`{s}`" for s in entry.get("suites_driven_before", [])) or "none"
-            change = entry.get("max_loss_rel_diff") or 0.0
+            before = ", ".join(f"`{s}`" for s in lost.suites_driven_before) or "none"
+            change = lost.max_loss_rel_diff or 0.0
             lines.append(
-                f"- `{run.name}` was trained again on {entry.get('at', '?')} (its checkpoints were lost) "
+                f"- `{run.name}` was trained again on {lost.at or '?'} (its checkpoints were lost) "
                 f"and its losses differ from the first training's by up to {change:.1%} "
                 f"(float rounding on another CPU, growing like a different seed's): the suites it drove "
                 f"before then ({before}) are the first checkpoint's results, later ones the new checkpoint's."
@@ -363,14 +343,10 @@ def _retrained_lines(runs):
 
 def _hours(run, suite):
     """Training and driving hours of the checkpoint that drove the reported suite(s)."""
-    entry = _earlier_training(run, suite)
-    train = run.record.get("train_wall_s") if entry is None else entry.get("train_wall_s")
-    evaluate, reported = 0.0, _reported(suite)
-    for name, results in run.results.items():
-        if name not in reported:  # another suite's, or the expert's
-            continue
-        timing = results.get("timing") or {}
-        evaluate += timing.get("wall_s_all_parts", timing.get("wall_s", 0.0))
+    reported = _reported(suite)
+    train = run.record.train_wall_s_of(reported)
+    # Another suite's results (or the expert's) were driven by another checkpoint, or are no model's.
+    evaluate = sum(workdir_lib.driving_wall_s(r) for name, r in run.results.items() if name in reported)
     return (None if train is None else train / 3600), evaluate / 3600
 
 
@@ -403,7 +379,7 @@ def _faithfulness_lines(runs, suite):
     rows = []
     for run in runs:
         # faithfulness.json: `make explain-eval`, or `make eval` with --faithfulness.
-        path = run.eval_file(suite, "explanations/faithfulness.json")
+        path = run.eval_file(suite, f"{workdir_lib.EXPLANATIONS}/faithfulness.json")
         if path is None:
             continue
         report = json.loads(path.read_text())
@@ -466,48 +442,9 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017", seed=0):
         (out / "report.md").write_text("\n".join(lines) + "\n")
         return out / "report.md"
     variants = group_variants(runs)
-    lines += [
-        "Success rates (%) in jaxdrive towns. Each cell is the mean over a variant's seeds with a 95% "
-        "percentile-bootstrap interval over episodes (stratified by cell) and seeds; comparisons are "
-        "paired by episode (same routes, weathers and traffic). The paper's numbers are from CARLA, "
-        "a different simulator: a reference, not a target of the same scale.",
-        "",
-        "| Run | experiment | trained steps | variant | episodes driven | train h | eval h | device |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    for run in runs:
-        train_h, eval_h = _hours(run, suite)
-        devices = {results.get("device") for results in run.results.values()}
-        lines.append(
-            f"| {run.name} | {run.record['experiment']} | {run.record.get('trained_step')} | {run.variant} | "
-            f"{len(run.episodes)} | {'-' if train_h is None else f'{train_h:.2f}'} | {eval_h:.2f} | "
-            f"{', '.join(sorted(d for d in devices if d)) or '-'} |"
-        )
-    lines.append("")
-    lines += _retrained_lines(runs)
-
-    if suite == suites.RANDOM:
-        ids = sorted({i for r in runs for i in r.episodes})
-        tables = {"random": (table(variants, ids, random_rows()), "random", f"Random routes (seed {seed})")}
-    else:
-        table4_ids = suites.episode_ids(suites.get_suite("corl2017"))
-        ablation_ids = suites.episode_ids(suites.get_suite("ablation"))
-        # Table 4 compares attention with no attention; the box ablations are Table 3's.
-        table4_variants = {k: v for k, v in variants.items() if k in TABLE4_VARIANTS} or variants
-        tables = {
-            "table4": (
-                table(table4_variants, table4_ids, table4_rows()),
-                "table4",
-                "Success by task and condition (paper Table 4 layout, corl2017 suite)",
-            ),  # fmt: skip
-            "ablation": (
-                table(variants, ablation_ids, ablation_rows()),
-                "ablation",
-                "Box ablation (paper Table 3 layout: the ablation suite, town1, all weathers)",
-            ),  # fmt: skip
-        }
+    tables = _tables(variants, runs, suite, seed)
+    lines += _runs_lines(runs, suite) + _summary(variants, tables)
     payload = {"sweep": sweep, "suite": suite, "runs": [r.name for r in runs], "tables": {}}
-    lines += _summary(variants, tables)
     for name, (result, kind, title) in tables.items():
         if not any(result["cells"].values()):
             continue
@@ -522,23 +459,68 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017", seed=0):
 
     lines += _faithfulness_lines(runs, suite)
     _curves(runs, out / "curves.png", suite)
-    lines += ["## Training curves", "", "![curves](curves.png)", "",
-              "## Attention (paper Figure 5 style: follow, left, right, straight)", ""]  # fmt: skip
+    lines += ["## Training curves", "", "![curves](curves.png)", ""]
+    lines += _attention_lines(runs, suite, out)
+    (out / "report.md").write_text("\n".join(lines))
+    return out / "report.md"
+
+
+def _runs_lines(runs, suite):
+    """The report's opening: how to read it, and a row per run (its training, driving and device)."""
+    lines = [
+        "Success rates (%) in jaxdrive towns. Each cell is the mean over a variant's seeds with a 95% "
+        "percentile-bootstrap interval over episodes (stratified by cell) and seeds; comparisons are "
+        "paired by episode (same routes, weathers and traffic). The paper's numbers are from CARLA, "
+        "a different simulator: a reference, not a target of the same scale.",
+        "",
+        "| Run | experiment | trained steps | variant | episodes driven | train h | eval h | device |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for run in runs:
-        figure = run.eval_file(suite, "explanations/figure5.png")
+        train_h, eval_h = _hours(run, suite)
+        devices = {results.get("device") for results in run.results.values()}
+        lines.append(
+            f"| {run.name} | {run.record.experiment} | {run.record.trained_step} | {run.variant} | "
+            f"{len(run.episodes)} | {'-' if train_h is None else f'{train_h:.2f}'} | {eval_h:.2f} | "
+            f"{', '.join(sorted(d for d in devices if d)) or '-'} |"
+        )
+    return lines + [""] + _retrained_lines(runs)
+
+
+def _tables(variants, runs, suite, seed):
+    """{name: (table, kind, title)}: random routes' own table, or the paper's Table 4 and ablation."""
+    if suite == suites.RANDOM:
+        ids = sorted({i for r in runs for i in r.episodes})
+        return {"random": (table(variants, ids, random_rows()), "random", f"Random routes (seed {seed})")}
+    table4_ids = suites.episode_ids(suites.get_suite("corl2017"))
+    ablation_ids = suites.episode_ids(suites.get_suite("ablation"))
+    # Table 4 compares attention with no attention; the box ablations are Table 3's.
+    table4_variants = {k: v for k, v in variants.items() if k in TABLE4_VARIANTS} or variants
+    return {
+        "table4": (
+            table(table4_variants, table4_ids, table4_rows()),
+            "table4",
+            "Success by task and condition (paper Table 4 layout, corl2017 suite)",
+        ),  # fmt: skip
+        "ablation": (
+            table(variants, ablation_ids, ablation_rows()),
+            "ablation",
+            "Box ablation (paper Table 3 layout: the ablation suite, town1, all weathers)",
+        ),  # fmt: skip
+    }
+
+
+def _attention_lines(runs, suite, out):
+    """Each run's Figure 5, copied beside the report."""
+    lines = ["## Attention (paper Figure 5 style: follow, left, right, straight)", ""]
+    for run in runs:
+        figure = run.eval_file(suite, f"{workdir_lib.EXPLANATIONS}/figure5.png")
         if figure is not None:
             shutil.copyfile(figure, out / f"attention_{run.name}.png")
             lines += [f"### {run.name}", "", f"![attention {run.name}](attention_{run.name}.png)", ""]
         else:
             lines += [f"### {run.name}", "", "No attention figure (the model has no attention).", ""]
-    (out / "report.md").write_text("\n".join(lines))
-    return out / "report.md"
-
-
-# What `export` copies of a run: enough to rebuild the report, no checkpoints or data.
-EXPORTED = ("run.json", "metrics.jsonl", "metrics.lost_*.jsonl", "eval/*/results.json", "eval/*/results.md",
-            "eval/*/explanations/figure5.png", "eval/*/explanations/faithfulness.json",
-            "eval/*/explanations/faithfulness.md")  # fmt: skip
+    return lines
 
 
 def export(sweep, root, dest):
@@ -547,13 +529,11 @@ def export(sweep, root, dest):
     `python -m jaxdrive.report --sweep=S --root=dest/..` rebuilds the report from the copy.
     """
     sweep_dir, dest = Path(root) / sweep, Path(dest)
-    for run_json in sorted(sweep_dir.glob("*/run.json")):
-        run_dir = run_json.parent
-        for pattern in EXPORTED:
-            for path in run_dir.glob(pattern):
-                target = dest / run_dir.name / path.relative_to(run_dir)
-                target.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copyfile(path, target)
+    for run_dir in workdir_lib.run_dirs(sweep_dir):
+        for path in workdir_lib.exported_files(run_dir):
+            target = dest / run_dir.name / path.relative_to(run_dir)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(path, target)
     if (sweep_dir / "report").exists():
         shutil.copytree(sweep_dir / "report", dest / "report", dirs_exist_ok=True)
     return dest

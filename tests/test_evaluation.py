@@ -153,14 +153,11 @@ def test_timeout_and_success_radius():
     assert int(far.step) == int(scenario.timeout_steps) and bool(far.done)
 
 
-def test_conditions_and_merge():
+def test_conditions():
     assert metrics.condition("town1", 3) == "training"
     assert metrics.condition("town1", 14) == "new_weather"
     assert metrics.condition("town2", 8) == "new_town"
     assert metrics.condition("town2", 4) == "new_town_weather"
-    e = {"task": "straight", "town": "town1", "weather": 1, "index": 0, "success": False}
-    merged = metrics.merge_episodes([e], [{**e, "success": True}])
-    assert merged == [{**e, "success": True}]
 
 
 @pytest.mark.slow

@@ -4,13 +4,13 @@ import json
 
 import pytest
 
-from jaxdrive import report, sweep
+from jaxdrive import configs, report, sweep
 from jaxdrive.errors import ConfigError
 
 
 def test_sweeps_list_the_papers_comparisons():
-    assert [r.name for r in sweep.load_sweep("paper_tables")] == ["attention", "no_attention"]
-    ablation = {r.name: r.experiment for r in sweep.load_sweep("ablation")}
+    assert [r.name for r in configs.load_sweep("paper_tables")] == ["attention", "no_attention"]
+    ablation = {r.name: r.experiment for r in configs.load_sweep("ablation")}
     assert ablation == {
         "all": "paper",
         "no_big_h": "no_big_h",
@@ -19,27 +19,27 @@ def test_sweeps_list_the_papers_comparisons():
         "no_small": "no_small",
         "independent_rois": "independent_rois",
     }
-    assert len(sweep.load_sweep("lr_batch")) == 9
-    cpu = {r.name: r for r in sweep.load_sweep("cpu_tables")}
+    assert len(configs.load_sweep("lr_batch")) == 9
+    cpu = {r.name: r for r in configs.load_sweep("cpu_tables")}
     assert list(cpu)[:4] == ["attention_s0", "no_attention_s0", "attention_s1", "no_attention_s1"]
     assert all(r.experiment == "default" for r in cpu.values())
     assert cpu["no_big_v_s0"].overrides["model.box_types"] == ("big_h", "medium", "small")
     assert cpu["no_medium_s1"].overrides["seed"] == 1 and cpu["independent_rois_s1"].overrides["seed"] == 1
     for run in cpu.values():  # every run is a valid config, with the recipe the sweep began with
-        config = sweep.apply_overrides(sweep.load_experiment(run.experiment), run.overrides)
+        config = configs.load(run.experiment, run.overrides)
         assert config.dagger.takeover_distance == 2.0
 
 
 def test_overrides_are_checked():
-    config = sweep.load_experiment("paper")
-    sweep.apply_overrides(config, sweep.parse_assignments(["model.box_types=['small']", "batch_size=8"]))
+    config = configs.load("paper")
+    configs.apply_overrides(config, configs.parse_assignments(["model.box_types=['small']", "batch_size=8"]))
     assert config.model.box_types == ("small",) and config.batch_size == 8
     with pytest.raises(ConfigError, match="no field 'model.heads'"):
-        sweep.apply_overrides(config, {"model.heads": 3})
+        configs.apply_overrides(config, {"model.heads": 3})
     with pytest.raises(ConfigError, match="batch_size"):
-        sweep.apply_overrides(config, {"batch_size": "big"})
+        configs.apply_overrides(config, {"batch_size": "big"})
     with pytest.raises(ValueError, match="unknown sweep 'nope'"):
-        sweep.load_sweep("nope")
+        configs.load_sweep("nope")
 
 
 @pytest.mark.slow
@@ -204,8 +204,8 @@ def test_a_run_whose_checkpoints_are_gone_is_trained_again_for_a_new_suite(tmp_p
     text = report.write_report("tiny", tmp_path, "smoke").read_text()
     assert "`attention` was trained again" in text and "up to 20.0%" in text and "(`smoke`)" in text
     run = next(r for r in report.load_runs(tmp_path / "tiny", "smoke") if r.name == "attention")
-    assert report.metrics_path(run, "smoke").name == "metrics.lost_12.jsonl"  # smoke was driven before
-    assert report.metrics_path(run, "random").name == "metrics.jsonl"
+    assert run.metrics_path("smoke").name == "metrics.lost_12.jsonl"  # smoke was driven before
+    assert run.metrics_path("random").name == "metrics.jsonl"
     assert "| attention | smoke | 12 | attention | 1 | 0.01 |" in text  # the first training's 30 s
     (workdir / "run.json").write_text(json.dumps(record))
 

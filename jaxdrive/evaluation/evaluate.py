@@ -17,9 +17,11 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from absl import app, flags
 
 from jaxdrive import commands as commands_lib
 from jaxdrive import data_sources, input_pipeline, models
+from jaxdrive import workdir as workdir_lib
 from jaxdrive.evaluation import closed_loop, explain, faithfulness, metrics, restore, suites, viewer
 from jaxdrive.evaluation import offline as offline_lib
 from jaxdrive.models import preprocess
@@ -48,7 +50,7 @@ def evaluate(
     """
     config, apply_fn, params, step = restore.load_model(workdir, step, fallback=fallback)
     out_dir_given = out_dir is not None
-    out_dir = Path(out_dir or Path(workdir) / "eval" / suite)
+    out_dir = Path(out_dir or workdir_lib.eval_dir(workdir, suite))
     out_dir.mkdir(parents=True, exist_ok=True)
     spec = apply_fn.spec
     print(f"Evaluating {workdir} step {step} ({spec.variant}) on suite '{suite}' -> {out_dir}")
@@ -58,21 +60,12 @@ def evaluate(
     if faithfulness_frames:  # without attention: the saliency baselines' pointing game only
         faithfulness_report(config, apply_fn, params, workdir, faithfulness_frames, out_dir)
 
-    seed = int(seed) if suite == "random" else 0
+    seed = int(seed) if suite == suites.RANDOM else 0
     groups = suites.get_suite(suite, tasks, towns, weathers, episodes)
-    results_path = out_dir / "results.json"
-    saved = json.loads(results_path.read_text()) if results_path.exists() else {}
-    # Results of another checkpoint (or of other random routes) are not merged.
-    same = saved.get("step") == step and saved.get("seed", 0) == seed
-    previous = saved.get("episodes", []) if same else []
+    saved = workdir_lib.resumable_results(out_dir, step, seed)
     ids = suites.episode_ids(groups)
-    wanted = set(ids)
-    if suite != suites.RANDOM and not out_dir_given:
-        # An episode is driven once: the fixed suites share episodes (ablation is a
-        # part of corl2017), and the same checkpoint drives a shared one the same way.
-        borrowed = [e for e in shared_episodes(workdir, step, suite) if metrics.episode_id(e) in wanted]
-        previous = metrics.merge_episodes(borrowed, previous)
-    done = {metrics.episode_id(e) for e in previous}
+    previous = _driven_before(workdir, step, suite, ids, saved, borrow=not out_dir_given)
+    done = {workdir_lib.episode_id(e) for e in previous}
     todo = [i for i in ids if i not in done]
     policy = closed_loop.model_policy(apply_fn.raw, spec.image_hw)
     extra = {
@@ -84,17 +77,16 @@ def evaluate(
     }
 
     def save(new):
-        previous[:] = metrics.merge_episodes(previous, new)
+        previous[:] = workdir_lib.merge_episodes(previous, new)
         metrics.write_results(previous, out_dir, spec.variant, suite, extra)
 
     new, timing = drive_episodes(policy, params, todo, batch_episodes, seed=seed, on_results=save)
-    episodes_all = metrics.merge_episodes(previous, new)
+    episodes_all = workdir_lib.merge_episodes(previous, new)
     timing["inference_images_per_s"] = bare_inference_rate(apply_fn, params, timing.get("slots") or 1)
     if timing["steady_frames_per_s"]:
         timing["closed_loop_vs_inference"] = timing["steady_frames_per_s"] / timing["inference_images_per_s"]
     # Wall time of every part of this suite driven with this checkpoint (for CPU-hour accounting).
-    before = saved.get("timing", {}) if same else {}
-    timing["wall_s_all_parts"] = before.get("wall_s_all_parts", before.get("wall_s", 0.0)) + timing["wall_s"]
+    timing["wall_s_all_parts"] = workdir_lib.driving_wall_s(saved) + timing["wall_s"]
     extra["timing"] = timing
     summary = metrics.write_results(episodes_all, out_dir, spec.variant, suite, extra)
     print((out_dir / "results.md").read_text())
@@ -105,21 +97,36 @@ def evaluate(
         f"bare inference {timing['inference_images_per_s']:.1f} images/s"
     )
 
-    pictures = out_dir / "explanations"
+    pictures = out_dir / workdir_lib.EXPLANATIONS
     write_explanation_pictures(policy, params, spec, groups, pictures, gifs, seed, episodes_all)
     return summary
+
+
+def _driven_before(workdir, step, suite, ids, saved, borrow):
+    """The results of episodes `ids` that checkpoint `step` drove already: those of `saved`
+    (its results.json, to resume) and, with `borrow`, those of the other fixed suites.
+
+    An episode is driven once: the fixed suites share episodes (ablation is a part
+    of corl2017), and the same checkpoint drives a shared one the same way.
+    """
+    previous = saved.get("episodes", [])
+    if suite == suites.RANDOM or not borrow:
+        return previous
+    wanted = set(ids)
+    borrowed = [e for e in shared_episodes(workdir, step, suite) if workdir_lib.episode_id(e) in wanted]
+    return workdir_lib.merge_episodes(borrowed, previous)
 
 
 def shared_episodes(workdir, step, suite):
     """Episodes of checkpoint `step` already driven in the other fixed suites of `workdir`."""
     others = [name for name in suites.SUITES if name not in (suite, suites.RANDOM)]
-    return metrics.driven_episodes(workdir, step, others)
+    return workdir_lib.driven_episodes(workdir, step, others)
 
 
 def evaluate_expert(out_dir, suite="corl2017", tasks=None, towns=None, weathers=None, episodes=None,
                     batch_episodes=64, seed=0):  # fmt: skip
     """The simulator's expert on a suite, the ceiling of any model's table -> out_dir/results.*"""
-    seed = int(seed) if suite == "random" else 0
+    seed = int(seed) if suite == suites.RANDOM else 0
     ids = suites.episode_ids(suites.get_suite(suite, tasks, towns, weathers, episodes))
     results, timing = drive_episodes(closed_loop.expert_policy(), None, ids, batch_episodes, seed=seed)
     extra = {
@@ -192,7 +199,7 @@ def faithfulness_report(config, apply_fn, params, workdir, frames, out_dir):
     """The attention's faithfulness on validation frames -> out_dir/explanations/faithfulness.*"""
     try:
         return faithfulness.evaluate_workdir(
-            config, apply_fn, params, workdir, frames, out_dir=Path(out_dir) / "explanations"
+            config, apply_fn, params, workdir, frames, out_dir=Path(out_dir) / workdir_lib.EXPLANATIONS
         )
     except (ValueError, FileNotFoundError, OSError) as e:
         print(f"Faithfulness skipped: the validation data is not available here ({e})")
@@ -229,7 +236,7 @@ def example_episodes(episodes, per_outcome=1):
         key = (e["task"], outcome)
         if count.get(key, 0) < per_outcome:
             count[key] = count.get(key, 0) + 1
-            picked.append((outcome, metrics.episode_id(e)))
+            picked.append((outcome, workdir_lib.episode_id(e)))
     return sorted(picked, key=lambda p: (p[1][0], p[0]))
 
 
@@ -257,7 +264,7 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, se
         explain.write_explanations(
             models.make_apply_fn(spec), params, records["frame"][t_idx, 0], out_dir, "figure5"
         )
-    results = {metrics.episode_id(e): e for e in episodes}
+    results = {workdir_lib.episode_id(e): e for e in episodes}
     recorded = []
     for outcome, episode in examples:
         ids, records = _record(policy, params, [episode], seed)
@@ -297,3 +304,27 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, se
     title = f"Recorded episodes ({spec.variant})"
     viewer.write_viewer(out_dir, recorded, spec.boxes_image, spec.image_hw, title)
     print(f"Explanations in {out_dir} (episode viewer: {out_dir / 'index.html'})")
+
+
+def define_flags():
+    """The flags of a closed-loop evaluation, shared by `make eval` and `make sweep`."""
+    flags.DEFINE_string("suite", "corl2017", "Closed-loop benchmark suite.")
+    flags.DEFINE_list("tasks", [], "Only these tasks (straight, one_turn, navigation, navigation_dynamic).")
+    flags.DEFINE_list("towns", [], "Only these towns (town1, town2).")
+    flags.DEFINE_list("weathers", [], "Only these CARLA weather numbers (1, 3, 6, 8, 4, 14).")
+    flags.DEFINE_integer("episodes", None, "At most this many start/goal pairs per task, town and weather.")
+    flags.DEFINE_integer("seed", 0, "Draws the routes of --suite=random (the other suites are fixed).")
+    flags.DEFINE_integer("faithfulness", 256, "Validation frames of the faithfulness report (0: none).")
+
+
+def flag_kwargs():
+    """evaluate()'s suite arguments from the flags of `define_flags`, checked before any work:
+    an unknown suite, task, town or weather is an error now."""
+    f = flags.FLAGS
+    try:
+        weathers = [int(w) for w in f.weathers]
+    except ValueError:
+        raise app.UsageError(f"--weathers={','.join(f.weathers)}: expected CARLA numbers, e.g. 1,3") from None
+    suites.get_suite(f.suite, f.tasks, f.towns, weathers, f.episodes)
+    return {"suite": f.suite, "tasks": f.tasks, "towns": f.towns, "weathers": weathers,
+            "episodes": f.episodes, "seed": f.seed, "faithfulness_frames": f.faithfulness}  # fmt: skip

@@ -9,11 +9,11 @@ An episode result is a dict with
 
 import csv
 import io
-import json
 from pathlib import Path
 
 import numpy as np
 
+from jaxdrive import workdir as workdir_lib
 from jaxdrive.evaluation import paper_results as paper
 from jaxdrive.files import write_text_atomic
 from jaxdrive.sim import town as town_lib
@@ -162,8 +162,7 @@ def write_results(episodes, out_dir, variant="attention", suite="corl2017", extr
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = summarise(episodes)
     payload = {"suite": suite, "variant": variant, **summary, **(extra or {}), "episodes": episodes}
-    # results.json is what a resumed evaluation reads back: written whole or not at all.
-    write_text_atomic(out_dir / "results.json", json.dumps(payload, indent=1, default=_json_default))
+    workdir_lib.write_results(out_dir, payload)
     rows = io.StringIO(newline="")
     writer = csv.DictWriter(rows, CSV_FIELDS, extrasaction="ignore")
     writer.writeheader()
@@ -187,45 +186,3 @@ def write_results(episodes, out_dir, variant="attention", suite="corl2017", extr
 
 def _ablation_name(variant, extra):
     return (extra or {}).get("experiment", "all" if variant == "attention" else variant)
-
-
-def _json_default(v):
-    if isinstance(v, np.generic):
-        return v.item()
-    raise TypeError(f"not JSON serialisable: {type(v)}")
-
-
-def episode_id(result):
-    """(task, town, weather, index) of an episode's result dict."""
-    return (result["task"], result["town"], int(result["weather"]), int(result["index"]))
-
-
-def driven_episodes(workdir, step, suite_names, seed=0):
-    """Episodes checkpoint `step` of `workdir` drove in the given suites (eval/<suite>/results.json).
-
-    seed: the random suite's routes (the fixed suites are saved with seed 0); results
-    driven with another seed are other routes under the same episode ids, so left out.
-
-    The fixed suites share episodes (ablation is a part of corl2017), and the
-    simulator is deterministic given an episode's key, which depends on the
-    episode's identity only: a shared episode's result is the same in each.
-    Expert results and results of other checkpoints are left out.
-    """
-    found = []
-    for name in suite_names:
-        path = Path(workdir) / "eval" / name / "results.json"
-        if not path.exists():
-            continue
-        other = json.loads(path.read_text())
-        if other.get("step") == step and other.get("seed", 0) == seed and other.get("variant") != "expert":
-            found = merge_episodes(found, other.get("episodes", []))
-    return found
-
-
-def merge_episodes(*episode_lists):
-    """Results of suites run in parts: later runs of the same episode replace earlier ones."""
-    merged = {}
-    for eps in episode_lists:
-        for e in eps:
-            merged[episode_id(e)] = e
-    return [merged[k] for k in sorted(merged)]
