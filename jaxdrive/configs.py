@@ -64,10 +64,10 @@ def apply_overrides(config, overrides):
         node = config
         for part in parents:
             if part not in node or not hasattr(node[part], "keys"):
-                raise OverrideError(key, _unknown_field(config, key, node))
+                raise OverrideError(key, _unknown_field(config, key))
             node = node[part]
         if leaf not in node:
-            raise OverrideError(key, _unknown_field(config, key, node))
+            raise OverrideError(key, _unknown_field(config, key))
         value = _typed(value, node[leaf])
         try:
             node[leaf] = value
@@ -91,20 +91,19 @@ def _typed(value, current):
     return tuple(value) if isinstance(value, list) else value
 
 
-def _unknown_field(config, key, node):
-    """'config has no field KEY; nearest: ...' (difflib over every dotted field), one line."""
-    fields = list(_dotted_fields(config))
-    nearest = difflib.get_close_matches(key, fields, n=3, cutoff=0.6)
-    if nearest:
-        return f"config has no field {key!r}; nearest valid fields: {', '.join(nearest)}"
-    return f"config has no field {key!r}; fields at that level: {sorted(node.keys())}"
+def _unknown_field(config, key):
+    """'config has no field KEY; nearest valid fields: ...', the three nearest by difflib's ratio."""
+    nearest = difflib.get_close_matches(key, list(_dotted_fields(config)), n=3, cutoff=0.0)
+    return f"config has no field {key!r}; nearest valid fields: {', '.join(nearest)}"
 
 
 def _dotted_fields(config, prefix=""):
+    """The dotted names of the config's values ('model.box_types'), not of its sub-configs."""
     for name in config.keys():
-        yield prefix + name
         if hasattr(config[name], "keys"):
             yield from _dotted_fields(config[name], f"{prefix}{name}.")
+        else:
+            yield prefix + name
 
 
 def parse_assignments(items):

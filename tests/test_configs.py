@@ -42,12 +42,14 @@ def test_command_line_strings_take_the_fields_types():
 
 
 def test_an_unknown_field_names_the_nearest_valid_ones():
-    with pytest.raises(configs.OverrideError, match="no field 'bacth_size'; nearest valid fields: batch_size"):
+    nearest = "; nearest valid fields: "
+    with pytest.raises(configs.OverrideError, match=f"no field 'bacth_size'{nearest}batch_size"):
         configs.load("smoke", {"bacth_size": 3})
-    with pytest.raises(configs.OverrideError, match="no field 'model.head_size'; nearest valid fields: model.head_sizes"):
+    with pytest.raises(configs.OverrideError, match=f"no field 'model.head_size'{nearest}model.head_sizes"):
         configs.load("smoke", {"model.head_size": 3})
-    with pytest.raises(configs.OverrideError, match=r"no field 'zzzz'; fields at that level: \["):
-        configs.load("smoke", {"zzzz": 3})
+    three = r"[\w.]+, [\w.]+, [\w.]+$"
+    with pytest.raises(configs.OverrideError, match=f"no field 'no_such_key'{nearest}{three}"):
+        configs.load("smoke", {"no_such_key": 3})
     with pytest.raises(configs.OverrideError, match="no field 'seed.x'"):
         configs.load("smoke", {"seed.x": 3})  # seed holds a number, not fields
 
@@ -69,6 +71,7 @@ def test_make_train_with_an_unknown_key_prints_one_line_with_the_nearest_keys(tm
                             capture_output=True, text=True, timeout=300)  # fmt: skip
     assert result.returncode == 2, result.stderr
     assert result.stderr.strip() == (
-        "error: flag --config.bach_size=3: config has no field 'bach_size'; nearest valid fields: batch_size"
+        "error: flag --config.bach_size=3: config has no field 'bach_size'; "
+        "nearest valid fields: batch_size, model.head_sizes, eval_batches"
     )
     assert not workdir.exists()

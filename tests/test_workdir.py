@@ -47,7 +47,7 @@ def test_a_record_round_trips_with_the_fields_it_does_not_know(tmp_path):
     [
         ("{", "not valid JSON"),
         ("[]", "expected a JSON object"),
-        ('{"evaluated_parts": [["corl2017", 12]]}', r"evaluated_parts: expected \[suite, step, \{filters\}\]"),
+        ('{"evaluated_parts": [["corl2017", 12]]}', r"evaluated_parts: expected \[suite, step, \{filters"),
         ('{"retrained": [{"train_wall_s": 3}]}', "retrained: expected an object with a step"),
     ],
 )
@@ -91,10 +91,11 @@ def test_training_again_keeps_each_lost_trainings_metrics_and_compares_losses(tm
 
 
 def test_the_record_names_the_training_that_drove_a_suite():
-    lost = LostTraining(step=12, train_wall_s=30.0, metrics="metrics.lost_12.jsonl", suites_driven_before=("smoke",))
+    lost = LostTraining(12, 30.0, "metrics.lost_12.jsonl", suites_driven_before=("smoke",))
     record = RunRecord(trained_step=12, train_wall_s=10.0, retrained=(lost,))
     assert record.training_that_drove(("smoke",)) == lost and record.training_that_drove(("random",)) is None
-    assert record.metrics_file(("smoke",)) == "metrics.lost_12.jsonl" and record.train_wall_s_of(("smoke",)) == 30
+    assert record.metrics_file(("smoke",)) == "metrics.lost_12.jsonl"
+    assert record.train_wall_s_of(("smoke",)) == 30
     assert record.metrics_file(("random",)) == "metrics.jsonl" and record.train_wall_s_of(("random",)) == 10
     kept_none = record.replace(retrained=(LostTraining(step=12, suites_driven_before=("smoke",)),))
     assert kept_none.metrics_file(("smoke",)) is None
@@ -104,11 +105,13 @@ def test_episodes_merge_across_suites_of_one_checkpoint_and_seed(tmp_path):
     merged = workdir.merge_episodes([_episode(0, False)], [_episode(0, True)])
     assert merged == [_episode(0, True)]  # a later run of the same episode replaces the earlier
     _results(tmp_path, "ablation", 100, [_episode(0), _episode(3, False, "one_turn")])
-    _results(tmp_path, "corl2017", 100, [_episode(0), _episode(1)], timing={"wall_s": 5.0, "wall_s_all_parts": 9.0})
+    timing = {"wall_s": 5.0, "wall_s_all_parts": 9.0}
+    _results(tmp_path, "corl2017", 100, [_episode(0), _episode(1)], timing=timing)
     _results(tmp_path, "smoke", 50, [_episode(2)])  # another checkpoint's
     _results(tmp_path, "random", 100, [_episode(4)], seed=7)  # other routes
     _results(tmp_path, "corl2017_expert", 100, [_episode(5)], variant="expert")
-    driven = workdir.driven_episodes(tmp_path, 100, ("corl2017", "ablation", "smoke", "random", "corl2017_expert"))
+    suites = ("corl2017", "ablation", "smoke", "random", "corl2017_expert")
+    driven = workdir.driven_episodes(tmp_path, 100, suites)
     assert [workdir.episode_id(e) for e in driven] == [
         ("one_turn", "town1", 1, 3), ("straight", "town1", 1, 0), ("straight", "town1", 1, 1)
     ]  # fmt: skip
@@ -117,7 +120,8 @@ def test_episodes_merge_across_suites_of_one_checkpoint_and_seed(tmp_path):
     assert workdir.resumable_results(workdir.eval_dir(tmp_path, "random"), 100, 0) == {}
     results = workdir.suite_results(tmp_path)
     assert sorted(results) == ["ablation", "corl2017", "corl2017_expert", "random", "smoke"]
-    assert workdir.driving_wall_s(results["corl2017"]) == 9.0 and workdir.driving_wall_s(results["smoke"]) == 0
+    assert workdir.driving_wall_s(results["corl2017"]) == 9.0  # every part's, not the last one's
+    assert workdir.driving_wall_s(results["smoke"]) == 0  # no timing
 
 
 def test_an_export_holds_the_results_and_no_checkpoints(tmp_path):
@@ -131,6 +135,7 @@ def test_an_export_holds_the_results_and_no_checkpoints(tmp_path):
     for name in ("figure5.png", "faithfulness.json", "episode.gif"):
         (pictures / name).write_text("")
     exported = {str(p.relative_to(tmp_path)) for p in workdir.exported_files(tmp_path)}
-    assert exported == {"run.json", "metrics.jsonl", "metrics.lost_12.jsonl", "eval/smoke/results.json",
-                        "eval/smoke/explanations/figure5.png", "eval/smoke/explanations/faithfulness.json"}  # fmt: skip
+    pictures = ("eval/smoke/explanations/figure5.png", "eval/smoke/explanations/faithfulness.json")
+    files = ("run.json", "metrics.jsonl", "metrics.lost_12.jsonl", "eval/smoke/results.json")
+    assert exported == {*files, *pictures}
     assert workdir.has_checkpoint(tmp_path) and not workdir.has_checkpoint(tmp_path / "none")
