@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxdrive import files, metrics_writer
+from jaxdrive import files
 from jaxdrive.errors import JaxdriveError
 
 RUN = "run.json"
@@ -200,6 +200,9 @@ class RunRecord:
             return cls()
         if not isinstance(data, dict):
             raise RunFileError(f"{path}: expected a JSON object, got {type(data).__name__}")
+        for name in ("evaluated_parts", "retrained"):
+            if not isinstance(data.get(name, []), list):
+                raise RunFileError(f"{path}: {name}: expected a list, got {data[name]!r}")
         fields = {f.name for f in dataclasses.fields(cls)} - {"notes"}
         record = cls(
             **{k: v for k, v in data.items() if k in fields},
@@ -291,11 +294,18 @@ def with_loss_change(workdir, record):
     lost = record.retrained[-1]
     if lost.metrics is None or not (Path(workdir) / lost.metrics).exists():
         return record
-    old = {r["step"]: r["loss"] for r in metrics_writer.read(workdir, "train", lost.metrics)}
-    new = {r["step"]: r["loss"] for r in metrics_writer.read(workdir, "train", METRICS)}
+    old, new = _train_losses(Path(workdir) / lost.metrics), _train_losses(Path(workdir) / METRICS)
     diffs = [abs(new[s] - old[s]) / max(abs(old[s]), 1e-12) for s in sorted(set(old) & set(new))]
     compared = dataclasses.replace(lost, same_losses=old == new, max_loss_rel_diff=max(diffs, default=None))
     return record.replace(retrained=record.retrained[:-1] + (compared,))
+
+
+def _train_losses(path):
+    """{step: loss} of the training records of a metrics file (one JSON object a line)."""
+    if not path.exists():
+        return {}
+    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return {r["step"]: r["loss"] for r in records if r["kind"] == "train"}
 
 
 def _read_json(path):

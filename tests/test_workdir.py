@@ -49,6 +49,7 @@ def test_a_record_round_trips_with_the_fields_it_does_not_know(tmp_path):
         ("[]", "expected a JSON object"),
         ('{"evaluated_parts": [["corl2017", 12]]}', r"evaluated_parts: expected \[suite, step, \{filters"),
         ('{"retrained": [{"train_wall_s": 3}]}', "retrained: expected an object with a step"),
+        ('{"retrained": 3}', "retrained: expected a list, got 3"),
     ],
 )
 def test_a_damaged_record_is_an_error_naming_the_file_and_field(tmp_path, data, match):
