@@ -9,11 +9,15 @@ Orbax writes each step to a temporary directory and renames it when complete,
 so a kill mid-save leaves the previous checkpoint intact.
 """
 
+import json
+import re
+import sys
 from pathlib import Path
 
 import jax
 import ml_collections
 import orbax.checkpoint as ocp
+import tensorstore as ts
 
 from jaxdrive import errors
 
@@ -22,6 +26,18 @@ CHECKPOINT_DIR = "checkpoints"
 
 class CheckpointError(errors.JaxdriveError, RuntimeError):
     """A missing, damaged or incompatible checkpoint; the message names the path."""
+
+
+class DamagedCheckpointError(CheckpointError):
+    """A checkpoint with a file that cannot be read (truncated, corrupted, missing).
+
+    `step` is the checkpoint's step and `path` the damaged file (or, where orbax
+    does not say which, the step's directory).
+    """
+
+    def __init__(self, message, step, path):
+        super().__init__(message)
+        self.step, self.path = step, path
 
 
 def checkpoint_dir(workdir):
@@ -71,10 +87,11 @@ def _resolve_step(mngr, step):
 def restore_config(mngr, step=None):
     """The experiment config saved with a checkpoint, as a locked ConfigDict."""
     step = _resolve_step(mngr, step)
+    _quiet_closed_loop_callbacks()
     try:
         restored = mngr.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
     except Exception as e:  # orbax raises many types for damaged directories
-        raise CheckpointError(f"{mngr.directory}/{step}: config unreadable ({e})") from e
+        raise _damaged(mngr, step, e) from e
     config = ml_collections.ConfigDict(_tuples(restored["config"]))
     config.lock()
     return config, step
@@ -99,14 +116,113 @@ def restore(mngr, abstract_state, step=None):
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None) or local),
         abstract_state,
     )
+    _quiet_closed_loop_callbacks()
     try:
         restored = mngr.restore(
             step,
             args=ocp.args.Composite(state=ocp.args.StandardRestore(target), data=ocp.args.JsonRestore()),
         )
     except Exception as e:
+        if _read_error(e) is not None or _unreadable_json(Path(mngr.directory) / str(step)):
+            raise _damaged(mngr, step, e) from e
         raise CheckpointError(
-            f"{mngr.directory}/{step}: cannot restore into this model ({type(e).__name__}: {e}); "
-            "is it a checkpoint of another model variant or a damaged directory?"
+            f"{mngr.directory}/{step}: cannot restore into this model ({type(e).__name__}: "
+            f"{_first_line(e)}); is it a checkpoint of another model variant?"
         ) from e
     return restored["state"], restored["data"], step
+
+
+def _quiet_closed_loop_callbacks():
+    """Drops the 'Event loop is closed' RuntimeErrors that follow a failed restore.
+
+    A failed orbax restore leaves TensorStore reads in flight; when they finish,
+    their callbacks find orbax's event loop closed, and Python prints each one as
+    an unraisable traceback around the restore's one-line error. Only those go;
+    the hook is set before a restore, as the first may come before its error.
+    """
+    previous = sys.unraisablehook
+    if getattr(previous, "drops_closed_loop_callbacks", False):
+        return
+
+    def hook(unraisable):
+        error = unraisable.exc_value
+        if not (isinstance(error, RuntimeError) and str(error) == "Event loop is closed"):
+            previous(unraisable)
+
+    hook.drops_closed_loop_callbacks = True
+    sys.unraisablehook = hook
+
+
+# TensorStore's read error names the array (an OCDBT key) and the database, not the file.
+_OCDBT_READ = re.compile(
+    r'Error reading "(?P<key>[^"]+)" in OCDBT database at local file "(?P<db>[^"]+)": (?P<why>.*)'
+)
+
+
+def _causes(error):
+    seen = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        yield error
+        error = error.__cause__ or error.__context__
+
+
+def _read_error(error):
+    """The OCDBT read failure in `error`'s chain of causes, as a regex match, or None."""
+    for cause in _causes(error):
+        match = _OCDBT_READ.search(str(cause))
+        if match:
+            return match
+    return None
+
+
+def _first_line(error):
+    text = str(error).split("See full TensorStore details")[0].strip()
+    return text.splitlines()[0][:300] if text else type(error).__name__
+
+
+def _damaged(mngr, step, error):
+    """The DamagedCheckpointError of a failed restore at `step`: names the file."""
+    step_dir = Path(mngr.directory) / str(step)
+    read = _read_error(error)
+    if read is not None:
+        path = _ocdbt_value_file(read["db"], read["key"]) or Path(read["db"])
+        why = read["why"].splitlines()[0][:200]
+        detail = f"array {read['key'].rsplit('/', 1)[0]} cannot be read ({why})"
+    else:
+        path = _unreadable_json(step_dir) or step_dir
+        detail = f"cannot be read ({_first_line(error)})"
+    return DamagedCheckpointError(f"checkpoint at step {step} is damaged: {path}: {detail}", step, path)
+
+
+def _unreadable_json(step_dir):
+    """The JSON file of the config or data item of `step_dir` that does not parse, or None."""
+    for item in ("config", "data"):
+        path = step_dir / item / "metadata"
+        try:
+            json.loads(path.read_text())
+        except (OSError, ValueError):
+            return path
+    return None
+
+
+def _ocdbt_value_file(db, key):
+    """The data file holding `key` in the OCDBT database at directory `db`, or None.
+
+    Walks the database's B-tree (TensorStore's own dump of it) to the entry of
+    `key`, whose indirect value reads 'value:<base>:<file>:<offset>:<length>'.
+    """
+    wanted = key.encode()
+    try:
+        store = ts.KvStore.open({"driver": "file", "path": str(db).rstrip("/") + "/"}).result()
+        nodes = [ts.ocdbt.dump(store).result()["versions"][-1]["root"]["location"]]
+        while nodes:
+            for entry in ts.ocdbt.dump(store, nodes.pop()).result().get("entries", []):
+                value = entry.get("indirect_value", "")
+                if entry.get("key") == wanted and value.startswith("value:"):
+                    _, base, name, _, _ = value.rsplit(":", 4)
+                    return Path(db) / base / name
+                nodes += [v for v in entry.values() if isinstance(v, str) and v.startswith("btreenode::")]
+    except Exception:  # an unreadable tree: the caller names the database instead
+        return None
+    return None

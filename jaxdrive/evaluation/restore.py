@@ -10,7 +10,8 @@ from jaxdrive.train_state import create_train_state
 def load_model(workdir, step=None, fallback=False):
     """(config, apply_fn, params, step) from the checkpoint at `step` (default: the latest).
 
-    A damaged checkpoint is an error naming it; with `fallback=True` (and no
+    A damaged checkpoint is a DamagedCheckpointError naming its step and file
+    (and, for the latest, offering the fallback); with `fallback=True` (and no
     explicit step) the newest checkpoint that restores is used instead.
     """
     mngr = ckpt.manager(workdir, read_only=True)
@@ -21,9 +22,15 @@ def load_model(workdir, step=None, fallback=False):
                 return _load(mngr, workdir, candidate)
             except ckpt.CheckpointError as e:
                 errors.append(str(e))
-                print(f"Skipping damaged checkpoint: {e}")
+                print(f"Skipping: {e}")
         raise ckpt.CheckpointError(f"no checkpoint in {ckpt.checkpoint_dir(workdir)} restores: {errors}")
-    return _load(mngr, workdir, step)
+    try:
+        return _load(mngr, workdir, step)
+    except ckpt.DamagedCheckpointError as e:
+        if step is not None:
+            raise
+        hint = "make eval ARGS=--fallback evaluates the newest checkpoint that restores"
+        raise ckpt.DamagedCheckpointError(f"{e}; {hint}", e.step, e.path) from e
 
 
 def _load(mngr, workdir, step):
