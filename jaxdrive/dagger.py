@@ -16,7 +16,7 @@ ones): a round is a function of the parameters at that step.
 import dataclasses
 from pathlib import Path
 
-from jaxdrive import sim_data
+from jaxdrive import folder_lock, sim_data
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,20 +70,21 @@ def expert_share(config, k):
 def collect_round(config, rounds, k, apply_raw, params, progress=True):
     """Writes round k's files with the model `params`; returns the paths written."""
     d, sim = config.dagger, config.data.sim
-    return sim_data.dagger_round(
-        rounds.folder(k),
-        apply_raw,
-        tuple(config.model.image_hw),
-        params,
-        round_index=k,
-        episodes=int(d.episodes_per_round),
-        frames_per_episode=int(d.frames_per_episode),
-        expert_share=expert_share(config, k),
-        takeover_distance=float(d.takeover_distance),
-        town=sim.town,
-        weathers=tuple(sim.weathers),
-        seed=int(config.seed),
-        batch_size=int(sim.batch_episodes),
-        routes=d.get("routes", "random"),
-        progress=progress,
-    )
+    with folder_lock.writer(rounds.folder(k), f"collecting DAgger round {k}"):
+        return sim_data.dagger_round(
+            rounds.folder(k),
+            apply_raw,
+            tuple(config.model.image_hw),
+            params,
+            round_index=k,
+            episodes=int(d.episodes_per_round),
+            frames_per_episode=int(d.frames_per_episode),
+            expert_share=expert_share(config, k),
+            takeover_distance=float(d.takeover_distance),
+            town=sim.town,
+            weathers=tuple(sim.weathers),
+            seed=int(config.seed),
+            batch_size=int(sim.batch_episodes),
+            routes=d.get("routes", "random"),
+            progress=progress,
+        )

@@ -5,7 +5,8 @@
   'sim'       collected in jaxdrive.sim by the expert (`jaxdrive.sim_data`);
               `config.data.sim` says which town, weathers, routes and how much
 Generated data goes to `corl2017_dir` when it is set, else under the work
-directory; collection resumes where an interrupted one stopped. The
+directory; collection resumes where an interrupted one stopped, and holds
+the folder's lock (`folder_lock`): one process writes a folder at a time. The
 coverage routes of `data.sim.routes='random+coverage'` go to a second folder
 beside it (`<folder>_coverage`).
 
@@ -15,7 +16,7 @@ one place that decides, and it returns folders, leaving the config as it was.
 
 from pathlib import Path
 
-from jaxdrive import sim_data
+from jaxdrive import folder_lock, sim_data
 from jaxdrive.data import corl2017, synthetic
 
 SOURCES = ("corl2017", "synthetic", "sim")
@@ -60,13 +61,14 @@ def prepare(config, workdir):
         return [Path(config.data.corl2017_dir)]
     folder = data_folder(config, workdir)
     if source == "synthetic":
-        if not list(folder.glob(corl2017.FILE_GLOB)):
-            synthetic.write_dataset(
-                folder,
-                num_files=config.data.synthetic_files,
-                frames_per_file=config.data.synthetic_frames_per_file,
-                seed=config.seed,
-            )
+        with folder_lock.writer(folder, "writing synthetic files"):
+            if not list(folder.glob(corl2017.FILE_GLOB)):
+                synthetic.write_dataset(
+                    folder,
+                    num_files=config.data.synthetic_files,
+                    frames_per_file=config.data.synthetic_frames_per_file,
+                    seed=config.seed,
+                )
         return [folder]
     return _collect_sim(config.data.sim, folders(config, workdir))
 
@@ -85,7 +87,9 @@ def _collect_sim(sim, out):
         noise_share=sim.get("noise_share", sim_data.sim_collect.NOISE_SHARE),
     )
     if routes != "coverage":
-        sim_data.collect(out[0], sim.episodes, files_per_episode=sim.files_per_episode, **kw)
+        with folder_lock.writer(out[0], f"collecting {sim.episodes} episodes in {sim.town}"):
+            sim_data.collect(out[0], sim.episodes, files_per_episode=sim.files_per_episode, **kw)
     if routes != "random":
-        sim_data.collect(out[-1], 0, files_per_episode=1, routes="coverage", **kw)
+        with folder_lock.writer(out[-1], f"collecting the coverage episodes of {sim.town}"):
+            sim_data.collect(out[-1], 0, files_per_episode=1, routes="coverage", **kw)
     return out

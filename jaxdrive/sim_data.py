@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from jaxdrive import files
+from jaxdrive import files, folder_lock
 from jaxdrive.data import corl2017
 from jaxdrive.errors import ConfigError
 from jaxdrive.models import preprocess
@@ -262,6 +262,11 @@ def main(argv):
     from absl import flags
 
     f = flags.FLAGS
+    with folder_lock.writer(f.out, f"collecting {f.episodes} episodes"):
+        _collect_flags(f)
+
+
+def _collect_flags(f):
     collect(
         f.out,
         f.episodes,

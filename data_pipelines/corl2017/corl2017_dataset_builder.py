@@ -25,6 +25,9 @@ Configs (`config_for`), each in `<data_dir>/corl2017/<config name>/<version>/`:
   * otherwise the folder's name and a hash of its real path (`source_config`),
     so two arbitrary folders never share a dataset directory.
 A config remembers the folder it was built from and refuses another one.
+One process builds a config at a time: `prepare` holds the lock of its
+directory (`jaxdrive.folder_lock`), and removes what a killed build left there
+(TFDS's `incomplete.*` folders) before it builds.
 Use `prepare` (or `python -m data_pipelines.corl2017.build`); read back with
 
     import data_pipelines.corl2017  # registers 'corl2017' with TFDS
@@ -37,6 +40,7 @@ import hashlib
 import json
 import os
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +50,7 @@ from absl import logging
 from etils import epath
 
 from data_pipelines.corl2017 import tfds_patches
-from jaxdrive import errors
+from jaxdrive import errors, folder_lock
 from jaxdrive.data import corl2017
 
 VERSION = tfds.core.Version("1.0.0")
@@ -385,6 +389,25 @@ def prepare(manual_dir, data_dir, validation_fraction=0.1, skip_bad_files=False,
     """
     split_files(manual_dir, validation_fraction)  # a clear error for a missing or empty folder
     config = config_for(manual_dir, validation_fraction, name)
+    config_dir = Path(data_dir) / "corl2017" / config.name
+    with folder_lock.writer(config_dir, f"building dataset corl2017/{config.name} from {manual_dir}"):
+        remove_incomplete(config_dir)
+        return _prepare(config, manual_dir, data_dir, validation_fraction, skip_bad_files, overwrite)
+
+
+def remove_incomplete(config_dir):
+    """Removes the `incomplete.*` folders a killed build left in `config_dir`; returns them.
+
+    Only under the config's lock: then no build is writing one.
+    """
+    stale = sorted(p for p in Path(config_dir).glob("incomplete.*") if p.is_dir())
+    for path in stale:
+        print(f"removing {path}, left by a build that did not finish")
+        shutil.rmtree(path)
+    return stale
+
+
+def _prepare(config, manual_dir, data_dir, validation_fraction, skip_bad_files, overwrite):
     builder = Builder(
         config=config,
         data_dir=os.fspath(data_dir),
