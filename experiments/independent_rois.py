@@ -1,4 +1,4 @@
-"""Paper comparison: the 'independent_rois' variant (SPEC §1 Variants); all else as `paper`."""
+"""Paper comparison: the 'independent_rois' variant (the paper's ablation, Table 5); all else as `paper`."""
 
 from experiments import paper
 

@@ -1,4 +1,4 @@
-"""Paper comparison: the 'no_attention' variant (SPEC §1 Variants); all else as `paper`."""
+"""Paper comparison: the 'no_attention' variant (the paper's "Ours no Att."); all else as `paper`."""
 
 from experiments import paper
 

@@ -1,4 +1,4 @@
-"""The paper's model and schedule (Cultrera et al. 2020, §3.7; SPEC §1-2).
+"""The paper's model and schedule (Cultrera et al. 2020, §3.7; docs/design.md, "The model").
 
 Adam 1e-4, batch 64, 20 epochs, 264 x 600 input, all four box types, one
 attention head per command. Every other experiment imports this one and

@@ -1,6 +1,6 @@
 """The high-level command table: dataset codes -> attention/steering heads.
 
-This is the one place that knows the order of the heads (SPEC §1). Codes are
+This is the one place that knows the order of the heads (docs/design.md, "Attention and heads"). Codes are
 those of column 24 of the CARLA CoRL2017 `targets` array.
 """
 

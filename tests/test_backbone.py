@@ -1,4 +1,4 @@
-"""SPEC §1 Table 1: the backbone's output size after every layer, for 264 x 600."""
+"""The paper's Table 1 (docs/design.md): the backbone's output size after every layer, for 264 x 600."""
 
 import jax
 import jax.numpy as jnp

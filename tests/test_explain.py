@@ -1,4 +1,4 @@
-"""Attention maps (SPEC §5) and the Figure 5 picture."""
+"""Attention maps and the picture of the paper's Figure 5."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The fixed RoI grid (SPEC §1) and RoI max pooling against a plain NumPy Fast R-CNN loop."""
+"""The fixed RoI grid (docs/design.md) and RoI max pooling against a plain NumPy Fast R-CNN loop."""
 
 import jax
 import jax.numpy as jnp

@@ -2,7 +2,7 @@
 
 The data of Codevilla et al., "End-to-end driving via conditional imitation
 learning" (ICRA 2018), used by Cultrera et al. (CVPR-W 2020): 200 x 88 camera
-frames with the expert's controls and the high-level command (SPEC §3). The
+frames with the expert's controls and the high-level command (docs/data.md). The
 builder reads any folder in the CoRL2017 HDF5 layout (`jaxdrive.data.corl2017`),
 so the user's copy of the real data and the simulator's collector feed the
 same pipeline.

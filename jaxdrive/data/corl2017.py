@@ -1,4 +1,4 @@
-"""The CARLA CoRL2017 imitation-learning HDF5 layout (SPEC §3): one reader, one format.
+"""The CARLA CoRL2017 imitation-learning HDF5 layout (docs/data.md): one reader, one format.
 
 Files are named `data_NNNNN.h5`, each with
   rgb:     uint8   [N, 88, 200, 3]  frames (H, W, C), N <= 200

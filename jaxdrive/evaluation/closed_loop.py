@@ -33,8 +33,8 @@ def model_policy(apply_raw, image_hw):
     """The learned driver: frame -> 3x upsampling -> model -> the command's steer.
 
     Throttle and brake come from the simulator's speed controller at 10 km/h
-    (SPEC §2: throttle is not learned). Returns policy(params, states) ->
-    (steer [B], target_speed [B], attention [B, R] or None).
+    (the paper learns the steer only). Returns policy(params, states) ->
+    (steer [B], target_speed [B], attention [B, R] or None, frames uint8 [B, 88, 200, 3]).
     """
 
     def policy(params, states):

@@ -1,4 +1,4 @@
-"""Attention explanations in the style of the paper's Figure 5 (SPEC §5).
+"""Attention explanations in the style of the paper's Figure 5.
 
 For a frame and a command, the attention map holds at each pixel the sum of
 alpha_i over the boxes that cover it. One scene is shown under all four

@@ -1,4 +1,4 @@
-"""Closed-loop benchmark suites (SPEC §4) in jaxdrive towns: which episodes to drive.
+"""Closed-loop benchmark suites (CoRL2017, the paper's Table 4) in jaxdrive towns: which episodes to drive.
 
 A suite is a list of groups (task, town, CARLA weather number, indices); a
 group's episodes are those start/goal pairs of that task in that town

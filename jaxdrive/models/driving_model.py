@@ -1,4 +1,4 @@
-"""The conditional, attention-based steering model (paper §3, SPEC §1).
+"""The conditional, attention-based steering model (paper §3; docs/design.md, "The model").
 
 image -> backbone -> RoI max-pool over the fixed grid -> per-command attention
 -> per-command regressor; every head runs for every sample and the command's

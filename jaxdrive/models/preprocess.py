@@ -1,4 +1,4 @@
-"""Stored frames -> model input, on the device inside the jitted step (SPEC §3)."""
+"""Stored frames -> model input, on the device inside the jitted step (docs/design.md, "Image size")."""
 
 import jax
 import jax.numpy as jnp

@@ -1,6 +1,6 @@
 """The fixed multi-scale RoI grid (paper §3.4) and Fast R-CNN RoI max pooling (§3.3).
 
-`roi_grid` places the 48 boxes of SPEC §1 in image pixels; `roi_max_pool` pools
+`roi_grid` places the 48 boxes of docs/design.md ("The RoI grid") in image pixels; `roi_max_pool` pools
 them from a feature map with the semantics of torchvision's `ops.roi_pool`
 (spatial_scale=1): box ends rounded half away from zero, the box split into
 bins with floor/ceil edges, each bin clipped to the map, max over each bin,
@@ -56,7 +56,7 @@ def roi_grid(image_hw=(264, 600), box_types=BOX_TYPES):
 
     Types come in the canonical order big_v, big_h, medium, small (whatever the
     order of `box_types`), and row-major (y, then x) within a type. Each type's
-    boxes are spaced evenly over the room it has (SPEC §1 [decided]); on a
+    boxes are spaced evenly over the room it has (where the paper is silent: docs/design.md); on a
     264 x 600 image this puts the small boxes on a 30 px stride.
     """
     box_types = check_box_types(box_types)
