@@ -22,18 +22,18 @@ from jaxdrive.evaluation import closed_loop, evaluate, suites
 def run(config=None, batch=64, steps=150, chunk=50):
     """config: the experiment to drive (its model and resolution); None is `paper`."""
     config = config or paper.get_config()
-    apply_fn, params = models.create(config, jax.random.PRNGKey(0))
+    predictor, params = models.create(config, jax.random.PRNGKey(0))
     ids = suites.episode_ids(suites.get_suite("corl2017"))
     ids = ids[:: max(1, len(ids) // batch)][:batch]  # every task, town and weather
     groups = evaluate._groups_of(ids)
     scenarios, ids = closed_loop.build_scenarios(groups)
-    policy = closed_loop.model_policy(apply_fn.raw, apply_fn.spec.image_hw)
+    policy = closed_loop.model_policy(predictor)
     keys = closed_loop.episode_keys(ids)
     _, _, stats = closed_loop.drive(policy, params, scenarios, keys, chunk=chunk, max_steps=steps)
-    inference = evaluate.bare_inference_rate(apply_fn, params, len(ids))
+    inference = evaluate.bare_inference_rate(predictor, params, len(ids))
     steady = stats["steady_frames_per_s"]
     result = {
-        "image_hw": list(apply_fn.spec.image_hw),
+        "image_hw": list(predictor.spec.image_hw),
         "episodes": len(ids),
         "tasks": sorted({i[0] for i in ids}),
         "towns": sorted({i[1] for i in ids}),

@@ -75,9 +75,9 @@ class JaxModel:
         from jaxdrive import losses, models, train, train_state
 
         self.config = config
-        apply_fn, params = models.create(config, jax.random.PRNGKey(config.seed))
-        self.spec, self.params = apply_fn.spec, params
-        raw = apply_fn.raw
+        predictor, params = models.create(config, jax.random.PRNGKey(config.seed))
+        self.spec, self.params = predictor.spec, params
+        raw = predictor.apply  # the model alone, on images already at its input size
         # The schedule's whole length (a warm-up schedule needs more than one step); Adam's cost is the same.
         total_steps = max(int(config.num_train_steps), 1)
         tx = train_state.create_optimizer(config, total_steps)
@@ -306,11 +306,11 @@ def bf16_effect(config, batch):
     for dtype in ("float32", "bfloat16"):
         c = config.copy_and_resolve_references()
         c.model.compute_dtype = dtype
-        apply_fn, params = models.create(c, jax.random.PRNGKey(c.seed))
+        predictor, params = models.create(c, jax.random.PRNGKey(c.seed))
         images, command = jnp.asarray(batch["images"]), jnp.asarray(batch["command"])
 
-        def loss_fn(p, apply_raw=apply_fn.raw, images=images, command=command):
-            o = apply_raw(p, images, command)
+        def loss_fn(p, apply=predictor.apply, images=images, command=command):
+            o = apply(p, images, command)
             return losses.steer_loss(o, jnp.asarray(batch["steer"])), o
 
         (loss, o), grads = jax.jit(jax.value_and_grad(loss_fn, has_aux=True))(params)
@@ -354,40 +354,8 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
         result["compile_s"]["jax_bfloat16"] = jax_bf16.compile_s
         fns["jax_bfloat16/infer"] = jax_bf16.run_infer
         fns["jax_bfloat16/train"] = jax_bf16.run_train
-    # The oneDNN convolutions (model.conv_impl, issue 18) beside the config's own, where built.
-    from jaxdrive.models import onednn
-
-    if onednn.available():
-        # (name, conv_impl, roi_grad): 'onednn_argmax' adds the RoI pool's argmax gradient.
-        variants = [("onednn", "onednn", "autodiff"), ("onednn_argmax", "onednn", "argmax")]
-        variants += [("onednn_bf16", "onednn_bf16", "autodiff")] if bf16 else []
-        for name, impl, roi_grad in variants:
-            c = config.copy_and_resolve_references()
-            c.model.conv_impl, c.model.roi_grad = impl, roi_grad
-            model = JaxModel(c, batch)
-            result["compile_s"][f"jax_{name}"] = model.compile_s
-            fns[f"jax_{name}/infer"] = model.run_infer
-            fns[f"jax_{name}/train"] = model.run_train
-    else:
-        result["onednn"] = f"not timed: {onednn.reason()}"
-    torch_models = {}
-    if with_torch:
-        device = _torch_device()
-        for label, tunables in torch_page_settings():
-            peer = TorchProcess(jax_fp32.spec, jax_fp32.params, batch, config.learning_rate, device, tunables)
-            torch_models[label] = peer
-            result["compile_s"][label] = peer.compile_s
-            fns[f"{label}/infer"] = peer.run_infer
-            fns[f"{label}/train"] = peer.run_train
-        first = next(iter(torch_models.values()))
-        result["torch"] = {
-            "version": first.version,
-            "threads": first.threads,
-            "process": "its own (spawned), alternated with JAX's",
-            "device": device,
-            "glibc_tunables": {label: peer.glibc_tunables for label, peer in torch_models.items()},
-            "max_abs_steer_diff_vs_jax": max(agreement(jax_fp32, peer) for peer in torch_models.values()),
-        }
+    _add_onednn_models(config, batch, bf16, result, fns)
+    torch_models = _add_torch_peers(config, batch, jax_fp32, result, fns) if with_torch else {}
 
     for fn in fns.values():  # warm-up: one more call each after compilation
         fn()
@@ -408,23 +376,68 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
         s["seconds"] = secs
         result["timings"][name] = s
     if with_torch:
-        # Each JAX timing is compared with the faster PyTorch peer of its kind (median images/s).
-        reference = {
-            kind: max(torch_models, key=lambda label: result["timings"][f"{label}/{kind}"]["images_per_s"])
-            for kind in ("infer", "train")
-        }
-        result["torch"]["reference"] = reference
-        result["ratio_vs_torch"] = {}
-        for name in times:
-            label, kind = name.split("/")
-            if label.startswith("jax_") and kind in ("infer", "train"):
-                result["ratio_vs_torch"][name] = timing.ratio_per_round(
-                    times[name], times[f"{reference[kind]}/{kind}"], steps_per_round
-                )
+        _compare_with_torch(result, times, torch_models, steps_per_round)
     if bf16:
         result["bf16_effect"] = bf16_effect(config, batch)
     result["jax_device"] = jax.devices()[0].device_kind
     return result
+
+
+def _add_onednn_models(config, batch, bf16, result, fns):
+    """The oneDNN convolutions (model.conv_impl, issue 18) beside the config's own, where built."""
+    from jaxdrive.models import onednn
+
+    if not onednn.available():
+        result["onednn"] = f"not timed: {onednn.reason()}"
+        return
+    # (name, conv_impl, roi_grad): 'onednn_argmax' adds the RoI pool's argmax gradient.
+    variants = [("onednn", "onednn", "autodiff"), ("onednn_argmax", "onednn", "argmax")]
+    variants += [("onednn_bf16", "onednn_bf16", "autodiff")] if bf16 else []
+    for name, impl, roi_grad in variants:
+        c = config.copy_and_resolve_references()
+        c.model.conv_impl, c.model.roi_grad = impl, roi_grad
+        model = JaxModel(c, batch)
+        result["compile_s"][f"jax_{name}"] = model.compile_s
+        fns[f"jax_{name}/infer"] = model.run_infer
+        fns[f"jax_{name}/train"] = model.run_train
+
+
+def _add_torch_peers(config, batch, jax_fp32, result, fns):
+    """The PyTorch peers, one per page setting, in their own processes: {label: TorchProcess}."""
+    device = _torch_device()
+    torch_models = {}
+    for label, tunables in torch_page_settings():
+        peer = TorchProcess(jax_fp32.spec, jax_fp32.params, batch, config.learning_rate, device, tunables)
+        torch_models[label] = peer
+        result["compile_s"][label] = peer.compile_s
+        fns[f"{label}/infer"] = peer.run_infer
+        fns[f"{label}/train"] = peer.run_train
+    first = next(iter(torch_models.values()))
+    result["torch"] = {
+        "version": first.version,
+        "threads": first.threads,
+        "process": "its own (spawned), alternated with JAX's",
+        "device": device,
+        "glibc_tunables": {label: peer.glibc_tunables for label, peer in torch_models.items()},
+        "max_abs_steer_diff_vs_jax": max(agreement(jax_fp32, peer) for peer in torch_models.values()),
+    }
+    return torch_models
+
+
+def _compare_with_torch(result, times, torch_models, steps_per_round):
+    """Each JAX timing against the faster PyTorch peer of its kind (median images/s)."""
+    reference = {
+        kind: max(torch_models, key=lambda label: result["timings"][f"{label}/{kind}"]["images_per_s"])
+        for kind in ("infer", "train")
+    }
+    result["torch"]["reference"] = reference
+    result["ratio_vs_torch"] = {}
+    for name in times:
+        label, kind = name.split("/")
+        if label.startswith("jax_") and kind in ("infer", "train"):
+            result["ratio_vs_torch"][name] = timing.ratio_per_round(
+                times[name], times[f"{reference[kind]}/{kind}"], steps_per_round
+            )
 
 
 def _spec(config):

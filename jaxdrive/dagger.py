@@ -67,14 +67,13 @@ def expert_share(config, k):
     return float(d.expert_share) * float(d.expert_share_decay) ** (k - 1)
 
 
-def collect_round(config, rounds, k, apply_raw, params, progress=True):
+def collect_round(config, rounds, k, predictor, params, progress=True):
     """Writes round k's files with the model `params`; returns the paths written."""
     d, sim = config.dagger, config.data.sim
     with folder_lock.writer(rounds.folder(k), f"collecting DAgger round {k}"):
         return sim_data.dagger_round(
             rounds.folder(k),
-            apply_raw,
-            tuple(config.model.image_hw),
+            predictor,
             params,
             round_index=k,
             episodes=int(d.episodes_per_round),

@@ -38,7 +38,6 @@ from tqdm import tqdm
 from jaxdrive import files, folder_lock
 from jaxdrive.data import corl2017
 from jaxdrive.errors import ConfigError
-from jaxdrive.models import preprocess
 from jaxdrive.sim import collect as sim_collect
 from jaxdrive.sim import coverage, dynamics, env, scenarios
 from jaxdrive.sim import town as town_lib
@@ -185,19 +184,18 @@ def collect(
                             "collect", chunk_kw, progress)  # fmt: skip
 
 
-def model_driver(apply_raw, image_hw):
-    """driver(params, frames uint8 [B, 88, 200, 3], commands [B]) -> steer [B] of a model."""
+def model_driver(predictor):
+    """driver(params, frames uint8 [B, 88, 200, 3], commands [B]) -> steer [B] of a `models.Predictor`."""
 
     def driver(params, frames, commands):
-        return apply_raw(params, preprocess.frames_to_images(frames, image_hw), commands)["steer"]
+        return predictor.predict(params, frames, commands)["steer"]
 
     return driver
 
 
 def dagger_round(
     out,
-    apply_raw,
-    image_hw,
+    predictor,
     params,
     round_index,
     episodes,
@@ -233,7 +231,7 @@ def dagger_round(
         make = _coverage_maker(town, weathers, round_seed, picked)
 
     chunk_kw = {
-        "driver": _cached_driver(apply_raw, tuple(image_hw)),
+        "driver": _cached_driver(predictor),
         "params": params,
         "mixing": sim_collect.Mixing(jnp.float32(expert_share), jnp.float32(takeover_distance)),
     }
@@ -252,9 +250,9 @@ def episode_key(seed, episode):
 
 
 @functools.cache
-def _cached_driver(apply_raw, image_hw):
+def _cached_driver(predictor):
     # One driver object per model, so batch_chunk (static in `driver`) compiles once per model.
-    return model_driver(apply_raw, image_hw)
+    return model_driver(predictor)
 
 
 def main(argv):

@@ -19,12 +19,19 @@ import optax
 from absl import logging
 from tqdm import tqdm
 
+from jaxdrive import (
+    augment,
+    config_checks,
+    dagger,
+    data_sources,
+    input_pipeline,
+    losses,
+    parallel,
+    train_state,
+)
 from jaxdrive import checkpoint as ckpt
-from jaxdrive import config_checks, dagger, data_sources, input_pipeline, losses, models, parallel
 from jaxdrive.evaluation import offline
 from jaxdrive.metrics_writer import MetricsWriter
-from jaxdrive.models import driving_model
-from jaxdrive.train_state import TrainState, create_optimizer
 
 # With skip_nonfinite_batches, more non-finite batches than this in a row stop the run.
 MAX_CONSECUTIVE_SKIPS = 20
@@ -40,10 +47,12 @@ def train_step(config, state, batch, key):
     A non-finite loss or gradient leaves the state unchanged (metrics['finite']
     is False) so the caller can stop or skip with the last good parameters.
     """
-    images, commands = losses.batch_to_model_inputs(config, batch, jax.random.fold_in(key, state.step))
+    frames = batch["frames"]
+    if config.data.augment:
+        frames = augment.augment(jax.random.fold_in(key, state.step), frames)
 
     def loss_fn(params):
-        outputs = state.apply_fn.raw(params, images, commands)
+        outputs = state.predictor.predict(params, frames, batch["command"])
         return losses.steer_loss(outputs, batch["steer"]), outputs
 
     (loss, outputs), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
@@ -106,7 +115,7 @@ def train_and_evaluate(config, workdir, raise_on_preemption=False):
         donate_argnums=(0,),
     )
     step = int(state.step)
-    hooks = Hooks(config, workdir, mngr, state.apply_fn, rounds.total_steps, step)
+    hooks = Hooks(config, workdir, mngr, state.predictor, rounds.total_steps, step)
     step_key = jax.random.split(jax.random.PRNGKey(config.seed))[1]
     try:
         with _Preemption() as preemption:
@@ -138,12 +147,7 @@ def train_and_evaluate(config, workdir, raise_on_preemption=False):
 
 def create_sharded_state(config, mesh, total_steps):
     """(TrainState initialised under jit straight into its shardings, the shardings)."""
-    spec = models.spec_from_config(config.model)
-    apply_fn, tx = models.make_apply_fn(spec), create_optimizer(config, total_steps)
-
-    def init_state(key):
-        return TrainState.create(apply_fn, tx, driving_model.init(spec, key))
-
+    init_state = train_state.state_initializer(config, total_steps)
     init_key = jax.random.split(jax.random.PRNGKey(config.seed))[0]
     shardings = parallel.state_shardings(
         jax.eval_shape(init_state, init_key), mesh, config.get("shard_optimizer_state", False)
@@ -155,11 +159,11 @@ def create_sharded_state(config, mesh, total_steps):
 class Hooks:
     """What the loop does around its steps: progress, metrics, validation, checkpoints, DAgger."""
 
-    def __init__(self, config, workdir, mngr, apply_fn, total_steps, step):
-        self.config, self.workdir, self.mngr, self.apply_fn = config, workdir, mngr, apply_fn
+    def __init__(self, config, workdir, mngr, predictor, total_steps, step):
+        self.config, self.workdir, self.mngr, self.predictor = config, workdir, mngr, predictor
         self.main = parallel.is_main_process()
         self.log = MetricsWriter(workdir, enabled=self.main)
-        self.eval_fn = offline.make_eval_fn(apply_fn.raw, config)
+        self.eval_fn = offline.make_eval_fn(predictor)
         self.bar = tqdm(
             total=total_steps,
             initial=step,
@@ -214,7 +218,7 @@ class Hooks:
     def dagger_round(self, rounds, k, state):
         params = jax.tree.map(lambda x: np.asarray(x.addressable_data(0)), state.params)
         start = time.perf_counter()
-        written = dagger.collect_round(self.config, rounds, k, self.apply_fn.raw, params, progress=self.main)
+        written = dagger.collect_round(self.config, rounds, k, self.predictor, params, progress=self.main)
         share = dagger.expert_share(self.config, k)
         values = {"files": len(written), "expert_share": share, "wall_s": time.perf_counter() - start}
         self.log.write("dagger", int(state.step), values)

@@ -15,19 +15,19 @@ SCHEDULES = ("constant", "warmup_cosine")
 class TrainState:
     """step: int32 []; params: model pytree (float32); opt_state: optax Adam state.
 
-    apply_fn (the model, `models.make_apply_fn`) and tx (the optimiser) travel
+    predictor (the model, `models.Predictor`) and tx (the optimiser) travel
     with the state but are not arrays: they are not checkpointed.
     """
 
     step: jax.Array
     params: dict
     opt_state: optax.OptState
-    apply_fn: object = flax.struct.field(pytree_node=False)
+    predictor: models.Predictor = flax.struct.field(pytree_node=False)
     tx: optax.GradientTransformation = flax.struct.field(pytree_node=False)
 
     @classmethod
-    def create(cls, apply_fn, tx, params):
-        return cls(jnp.zeros((), jnp.int32), params, tx.init(params), apply_fn, tx)
+    def create(cls, predictor, tx, params):
+        return cls(jnp.zeros((), jnp.int32), params, tx.init(params), predictor, tx)
 
     def apply_gradients(self, grads):
         updates, opt_state = self.tx.update(grads, self.opt_state, self.params)
@@ -61,7 +61,19 @@ def create_optimizer(config, total_steps=1):
 
 def create_train_state(config, key, total_steps=1):
     """The initial TrainState of an experiment config (model, Adam, step 0)."""
+    return state_initializer(config, total_steps)(key)
+
+
+def state_initializer(config, total_steps=1):
+    """key -> the initial TrainState of `config`, every call with the same model and optimiser.
+
+    Traced more than once (eval_shape for the shardings, then jit), it gives
+    states of one tree structure: their static fields are the same objects.
+    """
     spec = models.spec_from_config(config.model)
-    return TrainState.create(
-        models.make_apply_fn(spec), create_optimizer(config, total_steps), driving_model.init(spec, key)
-    )
+    predictor, tx = models.Predictor(spec), create_optimizer(config, total_steps)
+
+    def init(key):
+        return TrainState.create(predictor, tx, driving_model.init(spec, key))
+
+    return init

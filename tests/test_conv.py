@@ -11,7 +11,7 @@ import pytest
 from jax import lax
 
 from experiments import paper
-from jaxdrive import config_checks, losses, train
+from jaxdrive import augment, config_checks, losses, train
 from jaxdrive.data import corl2017
 from jaxdrive.models import backbone, conv, driving_model
 from jaxdrive.train_state import create_train_state
@@ -223,9 +223,13 @@ def _train(config, batch, steps):
     """(loss per step, all parameters' total update, flattened; the first step's gradients)."""
     state = create_train_state(config, jax.random.PRNGKey(0))
     key = jax.random.PRNGKey(1)
-    images, commands = losses.batch_to_model_inputs(config, batch, jax.random.fold_in(key, 0))
+    frames = batch["frames"]
+    if config.data.augment:
+        frames = augment.augment(jax.random.fold_in(key, 0), frames)
     first_grads = jax.jit(
-        jax.grad(lambda p: losses.steer_loss(state.apply_fn.raw(p, images, commands), batch["steer"]))
+        jax.grad(
+            lambda p: losses.steer_loss(state.predictor.predict(p, frames, batch["command"]), batch["steer"])
+        )
     )(state.params)
     start = jax.tree.map(np.asarray, state.params)
     step = jax.jit(functools.partial(train.train_step, config), donate_argnums=0)

@@ -21,7 +21,7 @@ def dagger_files(tmp_path_factory):
     state = create_train_state(config, jax.random.PRNGKey(0))
     out = tmp_path_factory.mktemp("dagger")
     written = sim_data.dagger_round(
-        out, state.apply_fn.raw, (88, 200), state.params, round_index=1, episodes=2,
+        out, state.predictor, state.params, round_index=1, episodes=2,
         frames_per_episode=FRAMES, expert_share=0.25, takeover_distance=100.0, batch_size=2,
         progress=False,
     )  # fmt: skip
@@ -50,7 +50,7 @@ def test_labels_are_the_experts_steer_on_the_states_the_model_visited(dagger_fil
         # Where the model drove, the applied steer is the model's on that frame.
         model = deviation != 0
         expert_rows += int((~model).sum())
-        out = state.apply_fn(state.params, jnp.asarray(rgb, jnp.float32) / 255.0, targets[:, c["command"]])
+        out = state.predictor(state.params, rgb, targets[:, c["command"]].astype(np.int32))
         np.testing.assert_allclose(applied[model], np.clip(np.asarray(out["steer"]), -1, 1)[model], atol=1e-4)
     share = expert_rows / (2 * FRAMES)
     assert 0.05 < share < 0.5, share  # expert_share=0.25 of 48 steps

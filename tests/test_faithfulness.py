@@ -44,8 +44,8 @@ def _fixed_attention(params, logit_bias):
 
 @pytest.mark.parametrize("variant", ["attention", "independent_rois"])
 def test_apply_with_nothing_changed_is_apply(smoke_config, variant):
-    apply_fn, params = _model(smoke_config, variant)
-    spec, images = apply_fn.spec, _images(3)
+    predictor, params = _model(smoke_config, variant)
+    spec, images = predictor.spec, _images(3)
     commands = jnp.asarray(COMMANDS[:3])
     plain = jax.jit(functools.partial(driving_model.apply, spec))(params, images, commands)
     apply_with = jax.jit(functools.partial(driving_model.apply_with, spec))
@@ -62,8 +62,8 @@ def test_apply_with_nothing_changed_is_apply(smoke_config, variant):
 @pytest.mark.parametrize("variant", ["attention", "independent_rois"])
 def test_region_terms_match_apply_with(smoke_config, variant):
     """The linear shortcut gives the model's own steer for per-head masks and attention overrides."""
-    apply_fn, params = _model(smoke_config, variant)
-    spec, images = apply_fn.spec, _images(2, seed=1)
+    predictor, params = _model(smoke_config, variant)
+    spec, images = predictor.spec, _images(2, seed=1)
     n, r = commands_lib.NUM_HEADS, spec.num_regions
     rng = np.random.default_rng(0)
     masks = (rng.random((2, 3, n, r)) > 0.4).astype(np.float32)
@@ -110,11 +110,11 @@ def test_spearman_rows_is_scipys_and_undefined_for_constant_rows():
 
 def test_planted_box_is_found(smoke_config, tmp_path):
     """Steer read from one box only: it comes first under both causal effects and attention beats random."""
-    apply_fn, params = _model(smoke_config)
-    spec = apply_fn.spec
+    predictor, params = _model(smoke_config)
+    spec = predictor.spec
     params = _fixed_attention(params, 20.0 * (np.arange(spec.num_regions) == PLANTED_BOX))
     frames = _frames(8)
-    results = faithfulness.run_frames(apply_fn, params, frames, chunk=8)
+    results = faithfulness.run_frames(predictor, params, frames, chunk=8)
     for variant in ("attention", "feature"):
         effect = results[f"effect_{variant}"]  # [N, heads, R]
         assert (effect.argmax(-1) == PLANTED_BOX).all()
@@ -140,10 +140,10 @@ def test_planted_box_is_found(smoke_config, tmp_path):
 
 
 def test_uniform_attention_scores_as_random(smoke_config):
-    apply_fn, params = _model(smoke_config)
-    params = _fixed_attention(params, np.zeros(apply_fn.spec.num_regions))
+    predictor, params = _model(smoke_config)
+    params = _fixed_attention(params, np.zeros(predictor.spec.num_regions))
     frames = _frames(16, seed=2)
-    results = faithfulness.run_frames(apply_fn, params, frames, chunk=16)
+    results = faithfulness.run_frames(predictor, params, frames, chunk=16)
     assert (results["attention"] == results["attention"][..., :1]).all()
     summary, _ = faithfulness.summarise(results, np.zeros(16), np.resize(COMMANDS, 16))
     for group in faithfulness.GROUPS:
@@ -210,8 +210,8 @@ def test_grad_cam_matches_numpy():
 
 
 def test_model_saliency_maps(smoke_config):
-    apply_fn, params = _model(smoke_config)
-    spec, images = apply_fn.spec, _images(2, seed=4)
+    predictor, params = _model(smoke_config)
+    spec, images = predictor.spec, _images(2, seed=4)
     acts = saliency.conv_activations(params["backbone"], images)
     assert [a.shape[1:3] for a in acts] == backbone.layer_output_hw(spec.image_hw)
     np.testing.assert_allclose(acts[-1], backbone.apply(params["backbone"], images), rtol=1e-6)

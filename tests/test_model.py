@@ -23,10 +23,14 @@ def _images(n, hw=(88, 200), seed=0):
     return jax.random.uniform(jax.random.PRNGKey(seed), (n, *hw, 3))
 
 
+def _frames(n, seed=0):
+    return np.random.default_rng(seed).integers(0, 256, (n, 88, 200, 3), dtype=np.uint8)
+
+
 @pytest.mark.parametrize("variant", models.VARIANTS)
 def test_output_shapes_per_variant(smoke_config, variant):
-    apply_fn, params = _model(smoke_config, variant)
-    out = apply_fn(params, _images(6), ALL_COMMANDS)
+    predictor, params = _model(smoke_config, variant)
+    out = predictor(params, _frames(6), ALL_COMMANDS)
     assert out["steer"].shape == (6,)
     assert out["steer_all"].shape == (6, commands_lib.NUM_HEADS)
     if variant == "no_attention":
@@ -36,11 +40,11 @@ def test_output_shapes_per_variant(smoke_config, variant):
 
 
 def test_paper_resolution_shapes(smoke_config):
-    apply_fn, params = _model(smoke_config, image_hw=(264, 600))
+    predictor, params = _model(smoke_config, image_hw=(264, 600))
     out = jax.eval_shape(
-        apply_fn.raw,
+        predictor.predict,
         params,
-        jax.ShapeDtypeStruct((2, 264, 600, 3), jnp.float32),
+        jax.ShapeDtypeStruct((2, 88, 200, 3), jnp.uint8),  # upsampled 3x inside
         jax.ShapeDtypeStruct((2,), jnp.int32),
     )
     assert out["steer"].shape == (2,) and out["attention"].shape == (2, 48)
@@ -50,8 +54,8 @@ def test_paper_resolution_shapes(smoke_config):
 
 @pytest.mark.parametrize("variant", ["attention", "independent_rois"])
 def test_attention_weights_are_a_distribution(smoke_config, variant):
-    apply_fn, params = _model(smoke_config, variant)
-    out = apply_fn(params, _images(6), ALL_COMMANDS)
+    predictor, params = _model(smoke_config, variant)
+    out = predictor(params, _frames(6), ALL_COMMANDS)
     alpha = np.asarray(out["attention_all"])
     assert (alpha >= 0).all()
     np.testing.assert_allclose(alpha.sum(-1), 1.0, rtol=1e-5)
@@ -60,22 +64,22 @@ def test_attention_weights_are_a_distribution(smoke_config, variant):
 
 
 def test_command_selects_its_head(smoke_config):
-    apply_fn, params = _model(smoke_config)
-    out = apply_fn(params, _images(6), ALL_COMMANDS)
+    predictor, params = _model(smoke_config)
+    out = predictor(params, _frames(6), ALL_COMMANDS)
     heads = np.asarray(commands_lib.command_to_head(ALL_COMMANDS))
     np.testing.assert_array_equal(out["steer"], np.asarray(out["steer_all"])[np.arange(6), heads])
     assert heads.tolist() == [0, 1, 2, 3, 0, 0]
 
 
-def _loss(apply_raw, params, images, commands):
-    return jnp.sum(apply_raw(params, images, commands)["steer"] ** 2)
+def _loss(predictor, params, images, commands):
+    return jnp.sum(predictor.apply(params, images, commands)["steer"] ** 2)
 
 
 @pytest.mark.parametrize("variant", models.VARIANTS)
 def test_gradient_only_reaches_selected_heads(smoke_config, variant):
-    apply_fn, params = _model(smoke_config, variant)
+    predictor, params = _model(smoke_config, variant)
     commands = jnp.array([2, 0, 4, 2])  # no left (head 1), no straight (head 3)
-    grads = jax.grad(_loss, argnums=1)(apply_fn.raw, params, _images(4), commands)
+    grads = jax.grad(_loss, argnums=1)(predictor, params, _images(4), commands)
     stacked = {"heads": grads["heads"]}
     if "attention" in grads:
         stacked["attention"] = grads["attention"]
@@ -86,12 +90,12 @@ def test_gradient_only_reaches_selected_heads(smoke_config, variant):
 
 
 def test_backbone_gets_gradient_from_every_sample(smoke_config):
-    apply_fn, params = _model(smoke_config)
+    predictor, params = _model(smoke_config)
     images = _images(4)
     for i, code in enumerate([2, 3, 4, 5]):
 
         def per_sample_loss(p, i=i):
-            return apply_fn.raw(p, images, ALL_COMMANDS[:4])["steer"][i]
+            return predictor.apply(p, images, ALL_COMMANDS[:4])["steer"][i]
 
         grads = jax.grad(per_sample_loss)(params)
         norm = sum(float(jnp.abs(g).sum()) for g in jax.tree.leaves(grads["backbone"]))
@@ -99,17 +103,31 @@ def test_backbone_gets_gradient_from_every_sample(smoke_config):
 
 
 def test_unknown_command_is_a_clear_error(smoke_config):
-    apply_fn, params = _model(smoke_config)
+    predictor, params = _model(smoke_config)
     with pytest.raises(
         commands_lib.UnknownCommandError, match=r"unknown high-level command code\(s\) \[7.0\]"
     ):
-        apply_fn(params, _images(2), jnp.array([2, 7]))
+        predictor(params, _frames(2), jnp.array([2, 7]))
 
 
-def test_wrong_image_shape_is_a_clear_error(smoke_config):
-    apply_fn, params = _model(smoke_config)
-    with pytest.raises(ValueError, match=r"expected \[B, 88, 200, 3\]"):
-        apply_fn(params, _images(2, (264, 600)), jnp.array([2, 2]))
+def test_frames_that_are_not_uint8_rgb_are_a_clear_error(smoke_config):
+    predictor, params = _model(smoke_config)
+    with pytest.raises(ValueError, match=r"float32 \(2, 88, 200, 3\), expected uint8 \[B, height, width, 3"):
+        predictor(params, _images(2), jnp.array([2, 2]))
+    with pytest.raises(ValueError, match=r"expected uint8 \[B, height, width, 3\]"):
+        predictor(params, _frames(2)[..., 0], jnp.array([2, 2]))
+
+
+def test_predict_is_the_model_on_the_resized_frames(smoke_config):
+    predictor, params = _model(smoke_config, image_hw=(176, 400))
+    frames = _frames(3, seed=2)
+    images = jax.jit(predictor.images)(frames)
+    assert images.shape == (3, 176, 400, 3) and images.dtype == jnp.float32
+    want = jax.jit(predictor.apply)(params, images, ALL_COMMANDS[:3])
+    got = predictor(params, frames, ALL_COMMANDS[:3])
+    for key in ("steer", "steer_all", "attention", "attention_all"):
+        np.testing.assert_array_equal(got[key], want[key])
+    assert predictor != models.Predictor(predictor.spec)  # one compiled program per model
 
 
 @pytest.mark.parametrize(
@@ -141,12 +159,12 @@ def test_parameter_counts_at_paper_resolution(smoke_config, variant, expected):
 
 
 def test_bfloat16_compute_is_close_to_float32(smoke_config):
-    apply_fn, params = _model(smoke_config)
+    predictor, params = _model(smoke_config)
     smoke_config.model.compute_dtype = "bfloat16"
-    apply_bf16, _ = models.create(smoke_config, jax.random.PRNGKey(0))
-    images = _images(4)
-    ref = apply_fn(params, images, ALL_COMMANDS[:4])
-    low = apply_bf16(params, images, ALL_COMMANDS[:4])
+    predictor_bf16, _ = models.create(smoke_config, jax.random.PRNGKey(0))
+    frames = _frames(4)
+    ref = predictor(params, frames, ALL_COMMANDS[:4])
+    low = predictor_bf16(params, frames, ALL_COMMANDS[:4])
     assert low["steer"].dtype == jnp.float32
     np.testing.assert_allclose(low["attention"], ref["attention"], atol=0.05)
 

@@ -15,9 +15,9 @@ COMMANDS = np.asarray([2, 3, 4, 5])
 
 def _model(config, top_box=None):
     """The smoke model; with top_box, attention params whose alpha puts ~all weight on that box."""
-    apply_fn, params = models.create(config, jax.random.PRNGKey(0))
+    predictor, params = models.create(config, jax.random.PRNGKey(0))
     if top_box is not None:
-        r = apply_fn.spec.num_regions
+        r = predictor.spec.num_regions
         att = params["attention"]
         params = {
             **params,
@@ -26,7 +26,7 @@ def _model(config, top_box=None):
                 "b": np.broadcast_to(20.0 * (np.arange(r) == top_box), att["b"].shape).astype(np.float32),
             },
         }
-    return apply_fn, params
+    return predictor, params
 
 
 def _road_scene(n):
@@ -62,16 +62,16 @@ def test_planted_top_box_on_the_road_ahead_scores_one_and_uniform_scores_chance(
     classes = _road_scene(n)
     masks = pointing.targets(classes, np.zeros_like(classes))
     assert np.array_equal(masks["road_ahead"][0], pointing.ahead_mask()) and not masks["route_agent"].any()
-    apply_fn, _ = _model(smoke_config)
-    cover = pointing.frame_boxes(apply_fn.spec)
+    predictor, _ = _model(smoke_config)
+    cover = pointing.frame_boxes(predictor.spec)
     hits = pointing.box_hits(cover, masks["road_ahead"], min_box_share=pointing.ROAD_BOX_SHARE)
     k = int(np.argmax(hits[0] * cover.sum((1, 2))))  # the largest box that hits: on the road ahead
     assert hits[:, k].all() and 0 < hits[0].mean() < 1
     frames = np.random.default_rng(0).integers(0, 256, (n, 88, 200, 3), dtype=np.uint8)
-    apply_fn, params = _model(smoke_config, top_box=k)
-    scores = pointing.box_scores(apply_fn, params, frames[:4], chunk=4)
+    predictor, params = _model(smoke_config, top_box=k)
+    scores = pointing.box_scores(predictor, params, frames[:4], chunk=4)
     assert set(scores) == set(pointing.METHODS) - {"random"}
-    assert scores["attention"].shape == (4, commands_lib.NUM_HEADS, apply_fn.spec.num_regions)
+    assert scores["attention"].shape == (4, commands_lib.NUM_HEADS, predictor.spec.num_regions)
     assert (scores["attention"].argmax(-1) == k).all()
     planted = np.broadcast_to(scores["attention"][:1], (n, *scores["attention"].shape[1:]))
     uniform = np.zeros_like(planted)  # every box tied: the top box is drawn at random
@@ -122,8 +122,8 @@ def test_route_agent_is_the_vehicle_ahead():
 
 @pytest.mark.slow
 def test_pointing_game_end_to_end(smoke_config):
-    apply_fn, params = _model(smoke_config)
-    game = pointing.pointing_game(apply_fn, params, num_frames=4)
+    predictor, params = _model(smoke_config)
+    game = pointing.pointing_game(predictor, params, num_frames=4)
     assert 1 <= game["frames"] <= 4 and len(game["episodes"]) == 4
     assert {town for _, town, _, _ in game["episodes"]} == {"town1", "town2"}
     assert set(game["targets"]) == set(pointing.TARGETS)
@@ -137,8 +137,8 @@ def test_pointing_game_end_to_end(smoke_config):
 def test_a_model_without_attention_plays_with_its_saliency_baselines(smoke_config, tmp_path):
     config = smoke_config.copy_and_resolve_references()
     config.model.variant = "no_attention"
-    apply_fn, params = models.create(config, jax.random.PRNGKey(0))
-    game = pointing.pointing_game(apply_fn, params, num_frames=4)
+    predictor, params = models.create(config, jax.random.PRNGKey(0))
+    game = pointing.pointing_game(predictor, params, num_frames=4)
     assert game["methods"] == [m for m in pointing.METHODS if m != "attention"]
     for t in game["targets"].values():
         assert "attention" not in t["methods"] and "grad_cam" in t["methods"] and "random" in t["methods"]

@@ -30,12 +30,12 @@ def _batch(folder, n):
 def _step_fn(config):
     state = create_train_state(config, jax.random.PRNGKey(0))
     step = jax.jit(functools.partial(train.train_step, config), donate_argnums=0)
-    return state.apply_fn, state, step
+    return state, step
 
 
 def test_one_step_lowers_the_loss(smoke_config, corl2017_folder):
     batch = _batch(corl2017_folder, 8)
-    apply_fn, state, step = _step_fn(smoke_config)
+    state, step = _step_fn(smoke_config)
     key = jax.random.PRNGKey(1)
     state, first = step(state, batch, key)
     _, second = step(state, batch, key)
@@ -44,7 +44,7 @@ def test_one_step_lowers_the_loss(smoke_config, corl2017_folder):
 
 def test_200_steps_overfit_8_frames(smoke_config, corl2017_folder):
     batch = _batch(corl2017_folder, 8)
-    _, state, step = _step_fn(smoke_config)
+    state, step = _step_fn(smoke_config)
     key = jax.random.PRNGKey(1)
     state, first = step(state, batch, key)
     for _ in range(199):
@@ -55,7 +55,7 @@ def test_200_steps_overfit_8_frames(smoke_config, corl2017_folder):
 def test_nonfinite_loss_keeps_the_state(smoke_config, corl2017_folder):
     batch = _batch(corl2017_folder, 8)
     batch["steer"] = batch["steer"].at[0].set(jnp.nan)
-    _, state, step = _step_fn(smoke_config)
+    state, step = _step_fn(smoke_config)
     before = jax.tree.map(np.asarray, state.params)
     state, metrics = step(state, batch, jax.random.PRNGKey(1))
     assert not bool(metrics["finite"]) and int(state.step) == 0
@@ -70,9 +70,8 @@ mngr = ckpt.manager(sys.argv[1], read_only=True)
 config, step = ckpt.restore_config(mngr)
 state = create_train_state(config, jax.random.PRNGKey(123))
 state, data_state, _ = ckpt.restore(mngr, state)
-apply_fn = state.apply_fn
 ref = np.load(sys.argv[2])
-out = apply_fn(state.params, ref["images"], ref["commands"])
+out = state.predictor(state.params, ref["frames"], ref["commands"])
 np.testing.assert_array_equal(np.asarray(out["steer"]), ref["steer"])
 leaves = jax.tree.leaves(state.params)
 for i, leaf in enumerate(leaves):
@@ -86,13 +85,12 @@ def test_checkpoint_round_trip_in_a_fresh_process(smoke_config, corl2017_folder,
     smoke_config.data.corl2017_dir = str(corl2017_folder)
     smoke_config.num_train_steps = 4
     state = train.train_and_evaluate(smoke_config, tmp_path / "run")
-    apply_fn = state.apply_fn
-    images = jax.random.uniform(jax.random.PRNGKey(5), (3, 88, 200, 3))
+    frames = np.random.default_rng(5).integers(0, 256, (3, 88, 200, 3), dtype=np.uint8)
     commands = np.array([2, 3, 5], np.int32)
     ref = {
-        "images": np.asarray(images),
+        "frames": frames,
         "commands": commands,
-        "steer": np.asarray(apply_fn(state.params, images, commands)["steer"]),
+        "steer": np.asarray(state.predictor(state.params, frames, commands)["steer"]),
     }
     for i, leaf in enumerate(jax.tree.leaves(state.params)):
         ref[f"p{i}"] = np.asarray(leaf)

@@ -16,10 +16,9 @@ import numpy as np
 from PIL import Image
 
 from jaxdrive import commands as commands_lib
-from jaxdrive import errors, models
+from jaxdrive import errors
 from jaxdrive.data import corl2017
 from jaxdrive.evaluation import explain, restore
-from jaxdrive.models import preprocess
 
 CAMERA = {"width": 800, "height": 600, "fov": 100.0, "x": 2.0, "y": 0.0, "z": 1.4, "pitch": -15.0}
 CROP_TOP, CROP_BOTTOM = 115, 510  # rows of the 800 x 600 frame the dataset keeps
@@ -191,20 +190,17 @@ class DrivingPolicy:
 
     def __init__(self, conf):
         workdir = conf["workdir"]
-        config, _, params, step = restore.load_model(workdir, conf.get("step"))
+        config, predictor, params, step = restore.load_model(workdir, conf.get("step"))
         self.config, self.params, self.step = config, params, step
-        self.spec = models.spec_from_config(config.model)
+        self.spec = predictor.spec
         if conf.get("variant") and conf["variant"] != self.spec.variant:
             raise CarlaAgentError(
                 f"{workdir} step {step} is a {self.spec.variant!r} model; "
                 f"the agent conf asks for variant {conf['variant']!r}"
             )
-        raw = models.make_apply_fn(self.spec).raw
-        image_hw = self.spec.image_hw
 
         def policy(params, frame, command):
-            images = preprocess.frames_to_images(frame[None], image_hw)
-            out = raw(params, images, command[None])
+            out = predictor.predict(params, frame[None], command[None])
             attention = out["attention"]
             return out["steer"][0], (jnp.zeros(0) if attention is None else attention[0])
 

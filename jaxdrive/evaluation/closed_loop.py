@@ -19,7 +19,6 @@ import numpy as np
 
 from jaxdrive import parallel
 from jaxdrive.evaluation import suites
-from jaxdrive.models import preprocess
 from jaxdrive.sim import dynamics, env, expert
 from jaxdrive.sim import scenarios as sim_scenarios
 
@@ -29,8 +28,8 @@ from jaxdrive.sim import scenarios as sim_scenarios
 CHUNK = 25
 
 
-def model_policy(apply_raw, image_hw):
-    """The learned driver: frame -> 3x upsampling -> model -> the command's steer.
+def model_policy(predictor):
+    """The learned driver: frame -> `predictor` (3x upsampling, the model) -> the command's steer.
 
     Throttle and brake come from the simulator's speed controller at 10 km/h
     (the paper learns the steer only). Returns policy(params, states) ->
@@ -39,8 +38,7 @@ def model_policy(apply_raw, image_hw):
 
     def policy(params, states):
         frames = env.observe_batch(states)
-        images = preprocess.frames_to_images(frames, image_hw)
-        out = apply_raw(params, images, states.command)
+        out = predictor.predict(params, frames, states.command)
         target = jnp.full(out["steer"].shape, dynamics.CRUISE_SPEED)
         return out["steer"], target, out["attention"], frames
 

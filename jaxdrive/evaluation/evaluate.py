@@ -24,7 +24,6 @@ from jaxdrive import data_sources, input_pipeline, models
 from jaxdrive import workdir as workdir_lib
 from jaxdrive.evaluation import closed_loop, explain, faithfulness, metrics, restore, suites, viewer
 from jaxdrive.evaluation import offline as offline_lib
-from jaxdrive.models import preprocess
 
 
 def evaluate(
@@ -48,17 +47,17 @@ def evaluate(
     seed: draws the routes of suite `random` (the other suites are fixed).
     faithfulness_frames: validation frames for `faithfulness` (0: not run).
     """
-    config, apply_fn, params, step = restore.load_model(workdir, step, fallback=fallback)
+    config, predictor, params, step = restore.load_model(workdir, step, fallback=fallback)
     out_dir_given = out_dir is not None
     out_dir = Path(out_dir or workdir_lib.eval_dir(workdir, suite))
     out_dir.mkdir(parents=True, exist_ok=True)
-    spec = apply_fn.spec
+    spec = predictor.spec
     print(f"Evaluating {workdir} step {step} ({spec.variant}) on suite '{suite}' -> {out_dir}")
 
     if offline:
-        offline_metrics(config, apply_fn, params, out_dir, workdir)
+        offline_metrics(config, predictor, params, out_dir, workdir)
     if faithfulness_frames:  # without attention: the saliency baselines' pointing game only
-        faithfulness_report(config, apply_fn, params, workdir, faithfulness_frames, out_dir)
+        faithfulness_report(config, predictor, params, workdir, faithfulness_frames, out_dir)
 
     seed = int(seed) if suite == suites.RANDOM else 0
     groups = suites.get_suite(suite, tasks, towns, weathers, episodes)
@@ -67,7 +66,7 @@ def evaluate(
     previous = _driven_before(workdir, step, suite, ids, saved, borrow=not out_dir_given)
     done = {workdir_lib.episode_id(e) for e in previous}
     todo = [i for i in ids if i not in done]
-    policy = closed_loop.model_policy(apply_fn.raw, spec.image_hw)
+    policy = closed_loop.model_policy(predictor)
     extra = {
         "step": step,
         "seed": seed,
@@ -82,7 +81,7 @@ def evaluate(
 
     new, timing = drive_episodes(policy, params, todo, batch_episodes, seed=seed, on_results=save)
     episodes_all = workdir_lib.merge_episodes(previous, new)
-    timing["inference_images_per_s"] = bare_inference_rate(apply_fn, params, timing.get("slots") or 1)
+    timing["inference_images_per_s"] = bare_inference_rate(predictor, params, timing.get("slots") or 1)
     if timing["steady_frames_per_s"]:
         timing["closed_loop_vs_inference"] = timing["steady_frames_per_s"] / timing["inference_images_per_s"]
     # Wall time of every part of this suite driven with this checkpoint (for CPU-hour accounting).
@@ -182,10 +181,9 @@ def _groups_of(ids):
     return [suites.Group(t, town, w, tuple(ix)) for (t, town, w), ix in by_key.items()]
 
 
-def bare_inference_rate(apply_fn, params, batch, repeats=3):
+def bare_inference_rate(predictor, params, batch, repeats=3):
     """Images/s of the model alone (upsampling included) at the closed loop's batch size."""
-    spec = apply_fn.spec
-    fn = jax.jit(lambda p, f, c: apply_fn.raw(p, preprocess.frames_to_images(f, spec.image_hw), c)["steer"])
+    fn = jax.jit(lambda p, f, c: predictor.predict(p, f, c)["steer"])
     frames = jnp.zeros((batch, 88, 200, 3), jnp.uint8)
     commands = jnp.full((batch,), 2, jnp.int32)
     fn(params, frames, commands).block_until_ready()
@@ -195,18 +193,18 @@ def bare_inference_rate(apply_fn, params, batch, repeats=3):
     return batch * repeats / (time.perf_counter() - start)
 
 
-def faithfulness_report(config, apply_fn, params, workdir, frames, out_dir):
+def faithfulness_report(config, predictor, params, workdir, frames, out_dir):
     """The attention's faithfulness on validation frames -> out_dir/explanations/faithfulness.*"""
     try:
         return faithfulness.evaluate_workdir(
-            config, apply_fn, params, workdir, frames, out_dir=Path(out_dir) / workdir_lib.EXPLANATIONS
+            config, predictor, params, workdir, frames, out_dir=Path(out_dir) / workdir_lib.EXPLANATIONS
         )
     except (ValueError, FileNotFoundError, OSError) as e:
         print(f"Faithfulness skipped: the validation data is not available here ({e})")
         return None
 
 
-def offline_metrics(config, apply_fn, params, out_dir, workdir):
+def offline_metrics(config, predictor, params, out_dir, workdir):
     """Loss and mean absolute steering error per command on the validation split -> offline.json."""
     try:
         if config.data.get("source", "corl2017") == "corl2017" and not config.data.corl2017_dir:
@@ -218,7 +216,7 @@ def offline_metrics(config, apply_fn, params, out_dir, workdir):
     if datasets.validation is None:
         print("Offline metrics skipped: the dataset has no validation split")
         return None
-    eval_fn = offline_lib.make_eval_fn(apply_fn.raw, config)
+    eval_fn = offline_lib.make_eval_fn(predictor)
     result = offline_lib.evaluate_offline(eval_fn, params, datasets.validation())
     (Path(out_dir) / "offline.json").write_text(json.dumps(result, indent=1))
     print("Offline validation:", {k: round(v, 4) if isinstance(v, float) else v for k, v in result.items()})
@@ -262,7 +260,7 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, se
         # Figure 5: four moments of the episode, each under all four commands.
         t_idx = np.linspace(0, len(records["frame"]) - 1, 4).astype(int)
         explain.write_explanations(
-            models.make_apply_fn(spec), params, records["frame"][t_idx, 0], out_dir, "figure5"
+            models.Predictor(spec), params, records["frame"][t_idx, 0], out_dir, "figure5"
         )
     results = {workdir_lib.episode_id(e): e for e in episodes}
     recorded = []

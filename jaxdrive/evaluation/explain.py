@@ -16,7 +16,6 @@ from PIL import Image, ImageColor, ImageDraw
 
 from jaxdrive import commands as commands_lib
 from jaxdrive.data import corl2017
-from jaxdrive.models import preprocess
 
 
 def box_coverage(boxes_image, image_hw):
@@ -64,25 +63,21 @@ def figure5(frames, attention_all, steer_all, boxes_image, image_hw, scale=0.5):
     return canvas
 
 
-def explain_frames(apply_fn, params, frames):
-    """Runs the model on uint8 frames [N, 88, 200, 3]; all heads' attention and steer."""
-    import jax.numpy as jnp
-
-    spec = apply_fn.spec
-    if spec.variant == "no_attention":
+def explain_frames(predictor, params, frames):
+    """All heads' attention and steer of a `models.Predictor` on uint8 frames [N, 88, 200, 3]."""
+    if predictor.spec.variant == "no_attention":
         raise ValueError("the 'no_attention' variant has no attention to explain")
-    images = preprocess.frames_to_images(jnp.asarray(frames), spec.image_hw)
-    commands = jnp.full((len(frames),), commands_lib.HEAD_TO_COMMAND[0], jnp.int32)
-    out = apply_fn(params, images, commands)
+    commands = np.full((len(frames),), commands_lib.HEAD_TO_COMMAND[0], np.int32)
+    out = predictor(params, np.asarray(frames), commands)
     return np.asarray(out["attention_all"]), np.asarray(out["steer_all"])
 
 
-def write_explanations(apply_fn, params, frames, out_dir, name="figure5"):
+def write_explanations(predictor, params, frames, out_dir, name="figure5"):
     """Writes {name}.png (Figure 5 grid) and {name}.npz (raw alpha and steer per head)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    attention_all, steer_all = explain_frames(apply_fn, params, frames)
-    spec = apply_fn.spec
+    attention_all, steer_all = explain_frames(predictor, params, frames)
+    spec = predictor.spec
     figure5(frames, attention_all, steer_all, spec.boxes_image, spec.image_hw).save(out_dir / f"{name}.png")
     np.savez_compressed(
         out_dir / f"{name}.npz",
@@ -133,14 +128,14 @@ def main(argv):
     if not f.image and not f.h5:
         raise app.UsageError("give --image=FILE (any picture) or --h5=FILE (a CoRL2017 file) to explain")
     frames = [load_image_as_frame(image) for image in f.image]
-    config, apply_fn, params, step = restore.load_model(f.workdir, f.checkpoint)
+    config, predictor, params, step = restore.load_model(f.workdir, f.checkpoint)
     del config
     if f.h5:
         rgb, _ = corl2017.read_file(f.h5)
         idx = [int(i) for i in f.frames] if f.frames else list(range(0, len(rgb), max(1, len(rgb) // 4)))[:4]
         frames += [rgb[i] for i in idx]
     out_dir = Path(f.out or Path(f.workdir) / "explanations")
-    path = write_explanations(apply_fn, params, np.stack(frames), out_dir, name=f"explain_step{step}")
+    path = write_explanations(predictor, params, np.stack(frames), out_dir, name=f"explain_step{step}")
     print(f"Wrote {path} and {path.with_suffix('.npz')}")
 
 

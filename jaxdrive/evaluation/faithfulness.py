@@ -38,7 +38,7 @@ import numpy as np
 from jaxdrive import commands as commands_lib
 from jaxdrive import data_sources, input_pipeline
 from jaxdrive.evaluation import saliency
-from jaxdrive.models import driving_model, preprocess
+from jaxdrive.models import driving_model
 
 ORDERS = ("attention", "inverse", "random", *saliency.BASELINES, "causal")
 KEEP_TOP_K = (1, 2, 4, 8, 16)
@@ -89,13 +89,14 @@ def saliency_box_scores(spec, params, images, means):
     }
 
 
-def chunk_fn(spec):
+def chunk_fn(predictor):
     """A jitted fn(params, frames uint8 [B, h, w, 3], random_scores, tie_noise [B, heads, R]) -> dict."""
+    spec = predictor.spec
     means = saliency.box_means(spec.boxes_image, spec.image_hw)
     r, n = spec.num_regions, commands_lib.NUM_HEADS
 
     def run(params, frames, random_scores, tie_noise):
-        images = preprocess.frames_to_images(frames, spec.image_hw)
+        images = predictor.images(frames)
         terms = driving_model.region_terms(spec, params, images)
         b = images.shape[0]
         steer, alpha = driving_model.steer_from_region_terms(
@@ -128,12 +129,12 @@ def chunk_fn(spec):
     return jax.jit(run)
 
 
-def run_frames(apply_fn, params, frames, seed=0, chunk=32):
+def run_frames(predictor, params, frames, seed=0, chunk=32):
     """Every per-frame quantity for uint8 frames [N, h, w, 3], as NumPy arrays with N rows."""
-    spec = apply_fn.spec
+    spec = predictor.spec
     if spec.variant == "no_attention":
         raise ValueError("the 'no_attention' variant has no attention to test")
-    fn = chunk_fn(spec)
+    fn = chunk_fn(predictor)
     rng = np.random.default_rng(seed)
     shape = (len(frames), commands_lib.NUM_HEADS, spec.num_regions)
     random_scores, tie_noise = rng.random(shape, np.float32), rng.random(shape, np.float32)
@@ -286,7 +287,7 @@ def summarise(results, expert_steer, commands, seed=0):
 
 
 def evaluate_faithfulness(
-    apply_fn, params, frames, expert_steer, commands, out_dir, seed=0, chunk=32, pointing_game=None,
+    predictor, params, frames, expert_steer, commands, out_dir, seed=0, chunk=32, pointing_game=None,
     source="validation",
 ):  # fmt: skip
     """Runs everything on the frames and writes faithfulness.{json,md} and the PNGs; returns the JSON dict.
@@ -297,11 +298,11 @@ def evaluate_faithfulness(
     from jaxdrive.evaluation import faithfulness_report
 
     start = time.perf_counter()
-    results = run_frames(apply_fn, params, frames, seed=seed, chunk=chunk)
+    results = run_frames(predictor, params, frames, seed=seed, chunk=chunk)
     summary, mean_curves = summarise(results, expert_steer, commands, seed=seed)
     seconds = time.perf_counter() - start
     return faithfulness_report.write(
-        out_dir, apply_fn.spec, frames, results, summary, mean_curves, commands, seconds, pointing_game,
+        out_dir, predictor.spec, frames, results, summary, mean_curves, commands, seconds, pointing_game,
         source,
     )  # fmt: skip
 
@@ -323,7 +324,7 @@ def validation_frames(config, workdir, count):
 
 
 def evaluate_workdir(
-    config, apply_fn, params, workdir, frames=512, out_dir=None, seed=0, pointing_frames=None
+    config, predictor, params, workdir, frames=512, out_dir=None, seed=0, pointing_frames=None
 ):
     """The report on `frames` validation frames, written to out_dir (default WORKDIR/eval/explanations).
 
@@ -336,18 +337,18 @@ def evaluate_workdir(
 
     pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
     drives = pointing.game_frames(pointing_frames, seed) if pointing_frames > 0 else None
-    game = pointing.pointing_game(apply_fn, params, seed=seed, frames=drives) if drives else None
+    game = pointing.pointing_game(predictor, params, seed=seed, frames=drives) if drives else None
     out_dir = Path(out_dir or Path(workdir) / "eval" / "explanations")
-    if apply_fn.spec.variant == "no_attention":  # no boxes to remove: the baselines' pointing game only
+    if predictor.spec.variant == "no_attention":  # no boxes to remove: the baselines' pointing game only
         return {**faithfulness_report.write_pointing_only(out_dir, game), "out_dir": str(out_dir)}
     frames, steer, commands = validation_frames(config, workdir, frames)
     report = evaluate_faithfulness(
-        apply_fn, params, frames, steer, commands, out_dir, seed=seed, pointing_game=game
+        predictor, params, frames, steer, commands, out_dir, seed=seed, pointing_game=game
     )
     if drives is not None:
         data, _ = drives
         evaluate_faithfulness(
-            apply_fn, params, data["frame"], data["expert_steer"], data["command"],
+            predictor, params, data["frame"], data["expert_steer"], data["command"],
             out_dir / "closed_loop", seed=seed, source=CLOSED_LOOP_SOURCE,
         )  # fmt: skip
     return {**report, "out_dir": str(out_dir)}
@@ -364,11 +365,11 @@ def main(argv):
         raise ValueError(f"--frames={f.frames}: expected at least 1")
     if f.pointing_frames < 0:
         raise ValueError(f"--pointing_frames={f.pointing_frames}: expected 0 (skip) or more")
-    config, apply_fn, params, step = restore.load_model(f.workdir, f.checkpoint)
+    config, predictor, params, step = restore.load_model(f.workdir, f.checkpoint)
     report = evaluate_workdir(
-        config, apply_fn, params, f.workdir, f.frames, f.out, f.seed, pointing_frames=f.pointing_frames
+        config, predictor, params, f.workdir, f.frames, f.out, f.seed, pointing_frames=f.pointing_frames
     )
-    if apply_fn.spec.variant == "no_attention":
+    if predictor.spec.variant == "no_attention":
         print(f"step {step}: pointing game of the saliency baselines; wrote {report['out_dir']}")
     else:
         seconds = report["seconds"]

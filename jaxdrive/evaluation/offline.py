@@ -9,9 +9,9 @@ from jaxdrive import commands as commands_lib
 from jaxdrive import losses
 
 
-def make_eval_fn(apply_raw, config):
+def make_eval_fn(predictor):
     """jit(eval_step) for a model: (params, device batch) -> per-sample errors."""
-    return jax.jit(functools.partial(losses.eval_step, apply_raw, config))
+    return jax.jit(functools.partial(losses.eval_step, predictor))
 
 
 def evaluate_offline(eval_fn, params, batches, max_batches=-1):

@@ -39,7 +39,6 @@ import numpy as np
 
 from jaxdrive import commands as commands_lib
 from jaxdrive.evaluation import explain, faithfulness, saliency, suites
-from jaxdrive.models import driving_model, preprocess
 from jaxdrive.sim import env, expert, render
 from jaxdrive.sim import scenarios as sim_scenarios
 from jaxdrive.sim import town as town_lib
@@ -177,27 +176,28 @@ def box_hits(cover, target, min_box_share=None, min_target_share=None):
     return hit
 
 
-def _scores_fn(spec):
+def _scores_fn(predictor):
+    spec = predictor.spec
     means = saliency.box_means(spec.boxes_image, spec.image_hw)
 
     def run(params, frames):
-        images = preprocess.frames_to_images(frames, spec.image_hw)
+        images = predictor.images(frames)
         commands = jnp.full(frames.shape[:1], commands_lib.HEAD_TO_COMMAND[0], jnp.int32)
         scores = faithfulness.saliency_box_scores(spec, params, images, means)
         if spec.variant != "no_attention":
-            scores["attention"] = driving_model.apply(spec, params, images, commands)["attention_all"]
+            scores["attention"] = predictor.apply(params, images, commands)["attention_all"]
         return scores
 
     return jax.jit(run)
 
 
-def box_scores(apply_fn, params, frames, chunk=32):
+def box_scores(predictor, params, frames, chunk=32):
     """Every head's box scores per method but random: {method: [N, heads, R]} for uint8 frames.
 
     A model without attention has the saliency baselines only (pooled into the
     same boxes), so attention and no-attention models compare on them.
     """
-    return faithfulness.in_chunks(_scores_fn(apply_fn.spec), params, (np.asarray(frames),), chunk)
+    return faithfulness.in_chunks(_scores_fn(predictor), params, (np.asarray(frames),), chunk)
 
 
 def summarise(scores, hits, valid, commands, seed=0):
@@ -234,7 +234,7 @@ def game_frames(num_frames=FRAMES, seed=0):
     return {k: v[:num_frames] for k, v in data.items()}, ids
 
 
-def pointing_game(apply_fn, params, num_frames=FRAMES, seed=0, frames=None):
+def pointing_game(predictor, params, num_frames=FRAMES, seed=0, frames=None):
     """The pointing game on about num_frames expert frames: the JSON dict of faithfulness.json.
 
     frames: `game_frames`'s result, when the caller drove them already.
@@ -242,8 +242,8 @@ def pointing_game(apply_fn, params, num_frames=FRAMES, seed=0, frames=None):
     start = time.perf_counter()
     data, ids = frames if frames is not None else game_frames(num_frames, seed)
     drive_seconds = time.perf_counter() - start
-    scores = box_scores(apply_fn, params, data["frame"])
-    cover = frame_boxes(apply_fn.spec)
+    scores = box_scores(predictor, params, data["frame"])
+    cover = frame_boxes(predictor.spec)
     masks = targets(data["classes"], data["agent_classes"])
     hits = {
         "road_ahead": box_hits(cover, masks["road_ahead"], min_box_share=ROAD_BOX_SHARE),

@@ -8,7 +8,7 @@ from jaxdrive.train_state import create_train_state
 
 
 def load_model(workdir, step=None, fallback=False):
-    """(config, apply_fn, params, step) from the checkpoint at `step` (default: the latest).
+    """(config, predictor, params, step) from the checkpoint at `step` (default: the latest).
 
     A damaged checkpoint is a DamagedCheckpointError naming its step and file
     (and, for the latest, offering the fallback); with `fallback=True` (and no
@@ -46,4 +46,4 @@ def _load(mngr, workdir, step):
     total = max(int(config.get("num_train_steps", 1)), int(config.get("warmup_steps", 0)) + 1)
     target = jax.eval_shape(lambda key: create_train_state(config, key, total), jax.random.PRNGKey(0))
     state, _, step = ckpt.restore(mngr, target, step)
-    return config, state.apply_fn, state.params, step
+    return config, state.predictor, state.params, step

@@ -1,43 +1,60 @@
-"""The paper's model: `create(config, key) -> (apply_fn, params)`."""
+"""The paper's model: `create(config, key) -> (predictor, params)`."""
 
-import functools
+import dataclasses
 
 import jax
 import numpy as np
 
 from jaxdrive import commands as commands_lib
-from jaxdrive.models import driving_model
+from jaxdrive.models import driving_model, preprocess
 from jaxdrive.models.driving_model import VARIANTS, ModelSpec, spec_from_config  # noqa: F401
 
 
-def create(config, key):
-    """Builds the model an experiment config describes.
+@dataclasses.dataclass(frozen=True, eq=False)
+class Predictor:
+    """The model of `spec` on stored frames: the one way every caller applies it.
 
-    Returns (apply_fn, params): apply_fn(params, images [B, H, W, 3] in [0, 1],
-    commands [B] codes) -> dict with steer [B] and attention [B, R] (None for
-    'no_attention'); params is a pytree of float32 arrays.
+    predict(params, frames uint8 [B, h, w, 3], commands [B] codes) resizes the
+    frames to spec.image_hw on the device (`preprocess`, 3x for the paper) and
+    returns `driving_model.apply`'s dict: steer [B], steer_all [B, heads],
+    attention [B, R] and attention_all [B, heads, R] (None for
+    'no_attention'). `predict` traces inside a caller's jit (the train step,
+    the closed loop, DAgger, the CARLA agents); calling the record runs it
+    jitted, its inputs checked, for callers outside any jit. Records compare
+    by identity, so a jit taking one as a static argument compiles once per
+    model.
     """
-    spec = spec_from_config(config.model)
-    params = driving_model.init(spec, key)
-    return make_apply_fn(spec), params
 
+    spec: ModelSpec
+    jitted: object = dataclasses.field(init=False, repr=False)
 
-def make_apply_fn(spec):
-    jitted = jax.jit(functools.partial(driving_model.apply, spec))
+    def __post_init__(self):
+        object.__setattr__(self, "jitted", jax.jit(self.predict))
 
-    def apply_fn(params, images, commands):
-        if tuple(images.shape[1:]) != (*spec.image_hw, 3):
+    def images(self, frames):
+        """uint8 frames [B, h, w, 3] -> the model's input, float32 [B, H, W, 3] in [0, 1]."""
+        return preprocess.frames_to_images(frames, self.spec.image_hw)
+
+    def apply(self, params, images, commands):
+        """The model on `images` [B, H, W, 3] in [0, 1] (saliency maps differentiate them)."""
+        return driving_model.apply(self.spec, params, images, commands)
+
+    def predict(self, params, frames, commands):
+        return self.apply(params, self.images(frames), commands)
+
+    def __call__(self, params, frames, commands):
+        if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
             raise ValueError(
-                f"images: shape {tuple(images.shape)}, expected [B, {spec.image_hw[0]}, "
-                f"{spec.image_hw[1]}, 3] (config.model.image_hw)"
+                f"frames: {frames.dtype} {tuple(frames.shape)}, expected uint8 [B, height, width, 3]"
             )
-        if not isinstance(commands, jax.core.Tracer):
-            commands_lib.check_commands(np.asarray(commands))
-        return jitted(params, images, commands)
+        commands_lib.check_commands(np.asarray(commands))
+        return self.jitted(params, frames, commands)
 
-    apply_fn.spec = spec
-    apply_fn.raw = functools.partial(driving_model.apply, spec)  # traceable, for jitted callers
-    return apply_fn
+
+def create(config, key):
+    """Builds the model an experiment config describes: (Predictor, params, a pytree of float32)."""
+    spec = spec_from_config(config.model)
+    return Predictor(spec), driving_model.init(spec, key)
 
 
 def param_count(params):
