@@ -32,7 +32,7 @@ export GLIBC_TUNABLES := $(if $(GLIBC_TUNABLES),$(GLIBC_TUNABLES):)glibc.malloc.
 endif
 endif
 
-.PHONY: install install-carla install-browser train eval test test-fast lint bench data collect sim-pictures explain explain-eval sweep report clean
+.PHONY: install install-carla install-browser train eval test test-fast lint bench data collect sim-pictures explain explain-eval sweep report readme-table clean
 
 install: $(STAMP)
 
@@ -95,6 +95,10 @@ sweep: $(STAMP)
 
 report: $(STAMP)
 	$(PY) -m jaxdrive.report --sweep=$(SWEEP) --root=$(SWEEP_ROOT) --suite=$(SUITE) $(ARGS)
+
+# README.md's results table, made again from the committed results it names (tests check it).
+readme-table: $(STAMP)
+	$(PY) -m jaxdrive.readme_table $(ARGS)
 
 # Attention explanation of an image file or of frames of a CoRL2017 file.
 explain: $(STAMP)

@@ -65,7 +65,7 @@ def get_config(arg=None):
     # small generated files, for smoke runs (see jaxdrive/data_sources.py).
     c.data.source = "corl2017"
     # A folder of CoRL2017-layout HDF5 files (data_*.h5), or one with
-    # SeqTrain/ and SeqVal/ inside. Empty: the experiment decides (see README).
+    # SeqTrain/ and SeqVal/ inside. Empty: the experiment decides (docs/data.md).
     c.data.corl2017_dir = ""
     # Where built datasets (TFDS array_record shards) go.
     c.data.data_dir = "data/tfds"

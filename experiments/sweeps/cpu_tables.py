@@ -9,10 +9,9 @@ are compared with `attention`'s seeds on the same episodes.
 Runs are listed in the order they are worth training: a sweep stopped part way
 has the most useful table first.
 
-RECIPE pins what the sweep's first runs were trained with where `default` has
-moved on since, so that every run of the sweep shares one recipe: DAgger's
-takeover distance was 2 m until 2026-12-17 (`default` now lets the model go
-4 m off its lane before the expert takes over; results/default/levers.md, run G).
+RECIPE is where the sweep's recipe differs from `default`'s, the same for every
+run: DAgger's expert takes over 2 m off the lane (`default` lets the model go
+4 m off before it does; results/default/levers.md, run G).
 """
 
 from experiments.paper import BOX_TYPES
