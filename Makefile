@@ -106,7 +106,7 @@ explain: $(STAMP)
 
 # Faithfulness of the attention against causal effects and saliency baselines (WORKDIR/eval/explanations/).
 explain-eval: $(STAMP)
-	$(PY) -m jaxdrive.evaluation.faithfulness --workdir=$(WORKDIR) $(if $(CHECKPOINT),--checkpoint=$(CHECKPOINT)) $(ARGS)
+	$(PY) -m jaxdrive.evaluation.explain_eval --workdir=$(WORKDIR) $(if $(CHECKPOINT),--checkpoint=$(CHECKPOINT)) $(ARGS)
 
 # Training runs and fresh benchmark output; the kept records (benchmarks/records/) stay.
 clean:

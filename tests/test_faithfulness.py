@@ -10,7 +10,7 @@ from scipy import stats
 
 from jaxdrive import commands as commands_lib
 from jaxdrive import models
-from jaxdrive.evaluation import faithfulness, faithfulness_report, saliency
+from jaxdrive.evaluation import faithfulness, faithfulness_report, frame_stats, saliency
 from jaxdrive.models import backbone, driving_model
 
 PLANTED_BOX = 17
@@ -102,10 +102,10 @@ def test_spearman_rows_is_scipys_and_undefined_for_constant_rows():
     rng = np.random.default_rng(3)
     a, b = rng.random((5, 48)), rng.random((5, 48))
     a[1, :10] = a[1, 0]  # ties
-    rho = faithfulness.spearman_rows(a, b)
+    rho = frame_stats.spearman_rows(a, b)
     for i in range(5):
         assert rho[i] == pytest.approx(stats.spearmanr(a[i], b[i]).statistic, rel=1e-9)
-    assert np.isnan(faithfulness.spearman_rows(np.ones((1, 48)), b[:1])).all()
+    assert np.isnan(frame_stats.spearman_rows(np.ones((1, 48)), b[:1])).all()
 
 
 def test_planted_box_is_found(smoke_config, tmp_path):

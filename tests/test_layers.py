@@ -69,3 +69,93 @@ def _listed(module, layers):
         return _layer_of(module, layers)[0] != "jaxdrive"
     except AssertionError:
         return False
+
+
+def import_graph(root, packages=("jaxdrive", "data_pipelines")):
+    """{module: {project modules it imports}} for the packages' files under `root`.
+
+    Function-level imports count: a circle that loads only thanks to one is
+    still a circle. `from pkg import name` is an edge to pkg.name when that is
+    a module, else to pkg; a package is its __init__.py.
+    """
+    paths = {}
+    for package in packages:
+        for path in sorted((root / package).rglob("*.py")):
+            parts = list(path.relative_to(root).with_suffix("").parts)
+            paths[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = {}
+    for me, path in paths.items():
+        targets = set()
+        for module, full in _imports(path):
+            target = full if full in paths else module
+            if target in paths and target != me:
+                targets.add(target)
+        graph[me] = targets
+    return graph
+
+
+def import_circles(graph):
+    """Every circle of the graph, one per strongly connected component: [[a, b, ..., a]]."""
+    index, low, stack, on_stack, circles = {}, {}, [], set(), []
+
+    def visit(v):  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = set()
+            while v not in component:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.add(w)
+            if len(component) > 1:
+                circles.append(_circle_through(graph, component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return circles
+
+
+def _circle_through(graph, component):
+    """One circle inside a strongly connected component, from its first module back to it."""
+    start = min(component)
+    paths, queue = {start: [start]}, [start]
+    for v in queue:  # breadth first: the shortest way back to start
+        for w in sorted(graph[v] & component):
+            if w == start:
+                return paths[v] + [start]
+            if w not in paths:
+                paths[w] = paths[v] + [w]
+                queue.append(w)
+    raise AssertionError(f"{sorted(component)} holds no circle")
+
+
+def test_no_import_circles():
+    circles = import_circles(import_graph(ROOT))
+    assert not circles, "import circles:\n" + "\n".join(" -> ".join(c) for c in circles)
+
+
+def test_a_planted_circle_is_caught(tmp_path):
+    package = tmp_path / "jaxdrive"
+    (package / "evaluation").mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    (package / "evaluation" / "__init__.py").write_text("")
+    (package / "evaluation" / "a.py").write_text("from jaxdrive.evaluation import b\n")
+    (package / "evaluation" / "b.py").write_text("def f():\n    from jaxdrive.evaluation import c\n")
+    (package / "evaluation" / "c.py").write_text("from jaxdrive.evaluation.a import name\n")
+    (package / "leaf.py").write_text("from jaxdrive import evaluation\n")
+    graph = import_graph(tmp_path, packages=("jaxdrive",))
+    assert graph["jaxdrive.evaluation.b"] == {"jaxdrive.evaluation.c"}  # inside a function
+    assert graph["jaxdrive.leaf"] == {"jaxdrive.evaluation"}
+    assert import_circles(graph) == [
+        ["jaxdrive.evaluation.a", "jaxdrive.evaluation.b", "jaxdrive.evaluation.c", "jaxdrive.evaluation.a"]
+    ]
+    assert import_circles({"x": {"y"}, "y": {"z"}, "z": set()}) == []
+    assert import_circles({"x": {"x"}}) == []  # a module naming itself is no circle

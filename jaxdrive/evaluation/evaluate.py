@@ -22,7 +22,7 @@ from absl import app, flags
 from jaxdrive import commands as commands_lib
 from jaxdrive import data_sources, input_pipeline, models
 from jaxdrive import workdir as workdir_lib
-from jaxdrive.evaluation import closed_loop, explain, faithfulness, metrics, restore, suites, viewer
+from jaxdrive.evaluation import closed_loop, explain, explain_eval, metrics, restore, suites, viewer
 from jaxdrive.evaluation import offline as offline_lib
 
 
@@ -45,7 +45,7 @@ def evaluate(
     """Evaluates the checkpoint of `workdir`; returns the results summary.
 
     seed: draws the routes of suite `random` (the other suites are fixed).
-    faithfulness_frames: validation frames for `faithfulness` (0: not run).
+    faithfulness_frames: validation frames for `explain_eval` (0: not run).
     """
     config, predictor, params, step = restore.load_model(workdir, step, fallback=fallback)
     out_dir_given = out_dir is not None
@@ -196,7 +196,7 @@ def bare_inference_rate(predictor, params, batch, repeats=3):
 def faithfulness_report(config, predictor, params, workdir, frames, out_dir):
     """The attention's faithfulness on validation frames -> out_dir/explanations/faithfulness.*"""
     try:
-        return faithfulness.evaluate_workdir(
+        return explain_eval.evaluate_workdir(
             config, predictor, params, workdir, frames, out_dir=Path(out_dir) / workdir_lib.EXPLANATIONS
         )
     except (ValueError, FileNotFoundError, OSError) as e:

@@ -17,33 +17,21 @@ frame) and under the frame's own command:
   the boxes (`saliency`), and the feature causal effect itself (an oracle for
   single removals, not for sets).
 
-On frames of the simulator's expert drives, with the simulator's class maps
-as ground truth, the pointing game (`pointing`): how often the top box of
-the attention and of each baseline covers the road ahead or the road user
-on the route.
-
-  python -m jaxdrive.evaluation.faithfulness --workdir=DIR [--frames=512] [--pointing_frames=300]
-
-writes DIR/eval/explanations/faithfulness.{json,md} and PNG plots, and the same
-analysis on frames of the expert's closed-loop drives in explanations/closed_loop/.
+`frame_stats` holds the statistics; `explain_eval` runs the analysis on a
+work directory's frames and `faithfulness_report` writes it.
 """
-
-import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import commands as commands_lib
-from jaxdrive import data_sources, input_pipeline
-from jaxdrive.evaluation import saliency
+from jaxdrive.evaluation import frame_stats, saliency
 from jaxdrive.models import driving_model
 
 ORDERS = ("attention", "inverse", "random", *saliency.BASELINES, "causal")
 KEEP_TOP_K = (1, 2, 4, 8, 16)
 GROUPS = (*commands_lib.HEAD_NAMES, "own")
-CLOSED_LOOP_SOURCE = "closed-loop (the expert's drives; its steer is the label)"
 
 
 def without_box(alpha):
@@ -78,17 +66,6 @@ def curves(spec, params, terms, ranks):
     return deletion, insertion
 
 
-def saliency_box_scores(spec, params, images, means):
-    """Each saliency baseline's map pooled into the boxes: {name: [B, heads, R]} (saliency.BASELINES).
-
-    means: saliency.box_means(spec.boxes_image, spec.image_hw).
-    """
-    return {
-        name: saliency.pool_to_boxes(fn(spec, params, images), means)
-        for name, fn in saliency.BASELINES.items()
-    }
-
-
 def chunk_fn(predictor):
     """A jitted fn(params, frames uint8 [B, h, w, 3], random_scores, tie_noise [B, heads, R]) -> dict."""
     spec = predictor.spec
@@ -117,7 +94,7 @@ def chunk_fn(predictor):
             "random": random_scores,
             "causal": out["effect_feature"],
         }
-        for name, score in saliency_box_scores(spec, params, images, means).items():
+        for name, score in saliency.box_scores(spec, params, images, means).items():
             scores[name] = score
             out[f"score_{name}"] = score
         for name in ORDERS:
@@ -138,22 +115,7 @@ def run_frames(predictor, params, frames, seed=0, chunk=32):
     rng = np.random.default_rng(seed)
     shape = (len(frames), commands_lib.NUM_HEADS, spec.num_regions)
     random_scores, tie_noise = rng.random(shape, np.float32), rng.random(shape, np.float32)
-    return in_chunks(fn, params, (frames, random_scores, tie_noise), chunk)
-
-
-def in_chunks(fn, params, arrays, chunk):
-    """fn(params, *rows) over `chunk` rows of the arrays at a time -> its dict, concatenated.
-
-    The last chunk is zero-padded to `chunk` rows (one compiled shape) and trimmed after.
-    """
-    parts = []
-    for start in range(0, len(arrays[0]), chunk):
-        rows = slice(start, start + chunk)
-        take = len(arrays[0][rows])
-        args = [np.pad(np.asarray(x[rows]), [(0, chunk - take)] + [(0, 0)] * (x.ndim - 1)) for x in arrays]
-        out = fn(params, *args)
-        parts.append({k: np.asarray(v)[:take] for k, v in out.items()})
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return frame_stats.in_chunks(fn, params, (frames, random_scores, tie_noise), chunk)
 
 
 def _auc(curve):
@@ -161,56 +123,21 @@ def _auc(curve):
     return 0.5 * (curve[:, 1:] + curve[:, :-1]).mean(axis=1)
 
 
-def mean_ci(x):
-    """{mean, ci95} of x [M] (1.96 standard errors; frames of one drive are not independent)."""
-    x = np.asarray(x, np.float64)
-    x = x[np.isfinite(x)]
-    if len(x) == 0:
-        return {"mean": None, "ci95": None, "n": 0}
-    se = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
-    return {"mean": float(x.mean()), "ci95": float(1.96 * se), "n": int(len(x))}
-
-
-def argmax_random_ties(x, rng):
-    """argmax over the last axis, ties broken uniformly at random: int [M]."""
-    ties = x >= x.max(axis=-1, keepdims=True)
-    return np.argmax(ties * (1.0 + rng.random(x.shape)), axis=-1)
-
-
-def _average_ranks(x):
-    """Ranks 1..R along the last axis of [M, R], tied values sharing their mean rank."""
-    out = np.empty(x.shape, np.float64)
-    for i, row in enumerate(np.asarray(x)):
-        _, inverse, counts = np.unique(row, return_inverse=True, return_counts=True)
-        ends = np.cumsum(counts)
-        out[i] = ((ends - counts + 1 + ends) / 2.0)[inverse]
-    return out
-
-
-def spearman_rows(a, b):
-    """Spearman correlation of each row pair [M, R] -> [M]; nan where a row is constant."""
-    ra, rb = _average_ranks(a), _average_ranks(b)
-    ra, rb = ra - ra.mean(-1, keepdims=True), rb - rb.mean(-1, keepdims=True)
-    den = np.sqrt((ra**2).sum(-1) * (rb**2).sum(-1))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(den > 0, (ra * rb).sum(-1) / np.where(den > 0, den, 1.0), np.nan)
-
-
 def causal_summary(alpha, effect, rng):
     """Attention weight against causal effect, alpha and effect [M, R]."""
-    rho = spearman_rows(alpha, effect)
-    top = argmax_random_ties(alpha, rng)
+    rho = frame_stats.spearman_rows(alpha, effect)
+    top = frame_stats.argmax_random_ties(alpha, rng)
     rows = np.arange(len(alpha))
     top_effect, random_effect = effect[rows, top], effect.mean(-1)
     return {
-        "spearman": mean_ci(rho),
+        "spearman": frame_stats.mean_ci(rho),
         "spearman_undefined_fraction": float(np.isnan(rho).mean()),
-        "top_attended_is_most_causal": float((top == argmax_random_ties(effect, rng)).mean()),
+        "top_attended_is_most_causal": float((top == frame_stats.argmax_random_ties(effect, rng)).mean()),
         "chance": 1.0 / alpha.shape[-1],
-        "effect_top_attended": mean_ci(top_effect),
-        "effect_random_box": mean_ci(random_effect),
-        "effect_top_minus_random": mean_ci(top_effect - random_effect),
-        "effect_most_causal": mean_ci(effect.max(-1)),
+        "effect_top_attended": frame_stats.mean_ci(top_effect),
+        "effect_random_box": frame_stats.mean_ci(random_effect),
+        "effect_top_minus_random": frame_stats.mean_ci(top_effect - random_effect),
+        "effect_most_causal": frame_stats.mean_ci(effect.max(-1)),
     }
 
 
@@ -255,7 +182,7 @@ def summarise(results, expert_steer, commands, seed=0):
             "frames": int(len(alpha)),
             # A head that attends the same box in every frame explains nothing about the scene.
             "most_attended_box": {"box": int(top.argmax()), "share_of_frames": float(top.max() / len(alpha))},
-            "entropy_nats": mean_ci(-(alpha * np.log(np.maximum(alpha, 1e-30))).sum(-1)),
+            "entropy_nats": frame_stats.mean_ci(-(alpha * np.log(np.maximum(alpha, 1e-30))).sum(-1)),
             "causal": {
                 v: causal_summary(alpha, _select(results[f"effect_{v}"], group, own), rng)
                 for v in ("attention", "feature")
@@ -276,118 +203,12 @@ def summarise(results, expert_steer, commands, seed=0):
                 if key.startswith("mean_"):
                     mean_curves.setdefault(group, {}).setdefault(key[5:], {})[name] = value.tolist()
                 elif key.startswith("keep_top_k"):
-                    entry[key] = {str(k): mean_ci(v) for k, v in value.items()}
+                    entry[key] = {str(k): frame_stats.mean_ci(v) for k, v in value.items()}
                 else:
-                    entry[key] = mean_ci(value)
+                    entry[key] = frame_stats.mean_ci(value)
                     if name != "random":
-                        entry[f"{key}_minus_random"] = mean_ci(value - per_order["random"][key])
+                        entry[f"{key}_minus_random"] = frame_stats.mean_ci(value - per_order["random"][key])
             g["orders"][name] = entry
         summary[group] = g
     return summary, mean_curves
 
-
-def evaluate_faithfulness(
-    predictor, params, frames, expert_steer, commands, out_dir, seed=0, chunk=32, pointing_game=None,
-    source="validation",
-):  # fmt: skip
-    """Runs everything on the frames and writes faithfulness.{json,md} and the PNGs; returns the JSON dict.
-
-    pointing_game: `pointing.pointing_game`'s result, written beside, if given.
-    source: where the frames come from, for the report's text.
-    """
-    from jaxdrive.evaluation import faithfulness_report
-
-    start = time.perf_counter()
-    results = run_frames(predictor, params, frames, seed=seed, chunk=chunk)
-    summary, mean_curves = summarise(results, expert_steer, commands, seed=seed)
-    seconds = time.perf_counter() - start
-    return faithfulness_report.write(
-        out_dir, predictor.spec, frames, results, summary, mean_curves, commands, seconds, pointing_game,
-        source,
-    )  # fmt: skip
-
-
-def validation_frames(config, workdir, count):
-    """`count` frames spread evenly over the validation split: (frames, expert steer, commands)."""
-    datasets = input_pipeline.create_datasets(config, folders=data_sources.folders(config, workdir))
-    if datasets.validation is None:
-        raise ValueError(f"{workdir}: the experiment's data has no validation split to explain")
-    keep = set(np.linspace(0, datasets.validation_size - 1, min(count, datasets.validation_size)).astype(int))
-    frames, steer, commands, seen = [], [], [], 0
-    for batch in datasets.validation():
-        rows = [i for i in range(len(batch["steer"])) if seen + i in keep]
-        seen += len(batch["steer"])
-        frames.append(batch["frames"][rows])
-        steer.append(batch["steer"][rows])
-        commands.append(batch["command"][rows])
-    return np.concatenate(frames), np.concatenate(steer), np.concatenate(commands)
-
-
-def evaluate_workdir(
-    config, predictor, params, workdir, frames=512, out_dir=None, seed=0, pointing_frames=None
-):
-    """The report on `frames` validation frames, written to out_dir (default WORKDIR/eval/explanations).
-
-    pointing_frames: frames of the expert's closed-loop drives (default
-    pointing.FRAMES; 0 skips them) for the pointing game, and for the same
-    causal and deletion analysis as the validation frames, written to
-    out_dir/closed_loop/.
-    """
-    from jaxdrive.evaluation import faithfulness_report, pointing
-
-    pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
-    drives = pointing.game_frames(pointing_frames, seed) if pointing_frames > 0 else None
-    game = pointing.pointing_game(predictor, params, seed=seed, frames=drives) if drives else None
-    out_dir = Path(out_dir or Path(workdir) / "eval" / "explanations")
-    if predictor.spec.variant == "no_attention":  # no boxes to remove: the baselines' pointing game only
-        return {**faithfulness_report.write_pointing_only(out_dir, game), "out_dir": str(out_dir)}
-    frames, steer, commands = validation_frames(config, workdir, frames)
-    report = evaluate_faithfulness(
-        predictor, params, frames, steer, commands, out_dir, seed=seed, pointing_game=game
-    )
-    if drives is not None:
-        data, _ = drives
-        evaluate_faithfulness(
-            predictor, params, data["frame"], data["expert_steer"], data["command"],
-            out_dir / "closed_loop", seed=seed, source=CLOSED_LOOP_SOURCE,
-        )  # fmt: skip
-    return {**report, "out_dir": str(out_dir)}
-
-
-def main(argv):
-    from absl import flags
-
-    from jaxdrive.evaluation import restore
-
-    del argv
-    f = flags.FLAGS
-    if f.frames < 1:
-        raise ValueError(f"--frames={f.frames}: expected at least 1")
-    if f.pointing_frames < 0:
-        raise ValueError(f"--pointing_frames={f.pointing_frames}: expected 0 (skip) or more")
-    config, predictor, params, step = restore.load_model(f.workdir, f.checkpoint)
-    report = evaluate_workdir(
-        config, predictor, params, f.workdir, f.frames, f.out, f.seed, pointing_frames=f.pointing_frames
-    )
-    if predictor.spec.variant == "no_attention":
-        print(f"step {step}: pointing game of the saliency baselines; wrote {report['out_dir']}")
-    else:
-        seconds = report["seconds"]
-        print(f"step {step}: {report['frames']} frames in {seconds:.0f} s; wrote {report['out_dir']}")
-
-
-if __name__ == "__main__":
-    from absl import flags
-
-    from jaxdrive import errors
-    from jaxdrive.evaluation import pointing
-
-    flags.DEFINE_string("workdir", None, "Training work directory.", required=True)
-    flags.DEFINE_integer("checkpoint", None, "Step (default: the latest).")
-    flags.DEFINE_integer("frames", 512, "Validation frames, spread evenly over the split.")
-    flags.DEFINE_integer("seed", 0, "Seed of the random order and of tie-breaking.")
-    flags.DEFINE_integer(
-        "pointing_frames", pointing.FRAMES, "Simulator frames of the pointing game (0 skips it)."
-    )
-    flags.DEFINE_string("out", None, "Output folder (default: WORKDIR/eval/explanations).")
-    errors.run(main)

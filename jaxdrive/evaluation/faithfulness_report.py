@@ -1,4 +1,4 @@
-"""faithfulness.{json,md} and the PNG plots of `faithfulness` (curves, heat maps, example frames)."""
+"""faithfulness.{json,md}: the sections of `faithfulness` and of the pointing game, the PNG plots."""
 
 import json
 from pathlib import Path
@@ -7,7 +7,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from jaxdrive import commands as commands_lib
-from jaxdrive.evaluation import explain
+from jaxdrive.evaluation import explain, faithfulness
 
 ATTENDED_COLOUR, CAUSAL_COLOUR = (255, 220, 0), (255, 0, 255)
 
@@ -23,8 +23,7 @@ def _fmt(entry, digits=3):
 
 def markdown(report):
     """The report as Markdown: causal effects, curve areas, keep-top-k, entropy."""
-    groups = report["groups"]
-    orders = report["orders"]
+    groups, orders = report["groups"], report["orders"]
     lines = [
         "# Faithfulness of the attention",
         "",
@@ -34,6 +33,20 @@ def markdown(report):
         "± is 1.96 standard errors over frames (frames of one drive are correlated, so these are "
         "optimistic).",
         "",
+        *_causal_section(groups),
+        *_curve_section(groups, orders),
+        *_keep_top_k_section(groups["own"]["orders"], orders),
+        *_entropy_section(groups),
+        "Plots: deletion_insertion.png, attention_heatmaps.png, causal_vs_attended.png.",
+        "",
+    ]
+    if "pointing_game" in report:
+        lines += pointing_markdown(report["pointing_game"])
+    return "\n".join(lines)
+
+
+def _causal_section(groups):
+    lines = [
         "## Causal effect per box (|Δsteer| when one box is removed)",
         "",
         "| group | variant | Spearman(alpha, effect) | undefined | top-attended = most causal (chance) "
@@ -48,23 +61,29 @@ def markdown(report):
                 f"| {_fmt(c['effect_top_attended'], 4)} | {_fmt(c['effect_random_box'], 4)} "
                 f"| {_fmt(c['effect_top_minus_random'], 4)} |"
             )
-    lines += [
+    return lines + [
         "",
         "`attention`: alpha_i zeroed, the rest renormalised. `feature`: the pooled region r_i zeroed and the "
         "attention recomputed.",
         "",
+    ]
+
+
+def _curve_section(groups, orders):
+    lines = [
         "## Deletion and insertion curves (regions zeroed in feature space)",
         "",
         "Areas over the removed (inserted) fraction 0..1. Deletion |Δsteer|: higher means the order finds "
         "the boxes the steer depends on sooner. Insertion |Δsteer|: lower is better.",
         "",
     ]
-    keys = [("deletion_auc_delta", "deletion |Δsteer|"), ("insertion_auc_delta", "insertion |Δsteer|")]
-    err_keys = [
+    keys = [
+        ("deletion_auc_delta", "deletion |Δsteer|"),
+        ("insertion_auc_delta", "insertion |Δsteer|"),
         ("deletion_auc_error", "deletion |steer − expert|"),
         ("insertion_auc_error", "insertion |steer − expert|"),
     ]
-    for key, title in keys + err_keys:
+    for key, title in keys:
         shown = [grp for grp in groups if key in groups[grp]["orders"]["attention"]]
         lines += [
             f"### {title}",
@@ -80,9 +99,12 @@ def markdown(report):
                 cells.append(_fmt(o[key], 4) + (f" (vs random {_fmt(diff, 4)})" if diff else ""))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
-    own = groups["own"]["orders"]
+    return lines
+
+
+def _keep_top_k_section(own, orders):
     ks = list(own["attention"]["keep_top_k_delta"])
-    lines += [
+    lines = [
         "## Keep-top-k sufficiency (own command: only the k first boxes kept)",
         "",
         "| order | "
@@ -96,8 +118,11 @@ def markdown(report):
         d = [_fmt(own[name]["keep_top_k_delta"][k], 4) for k in ks]
         e = [_fmt(own[name]["keep_top_k_error"][k], 4) for k in ks]
         lines.append(f"| {name} | " + " | ".join(d + e) + " |")
-    lines += [
-        "",
+    return lines + [""]
+
+
+def _entropy_section(groups):
+    lines = [
         "## Attention entropy per command (nats; uniform over 48 boxes is 3.871)",
         "",
         "| group | entropy | most often top-attended box | share of frames |",
@@ -108,10 +133,7 @@ def markdown(report):
         f"| {g['most_attended_box']['share_of_frames']:.3f} |"
         for grp, g in groups.items()
     ]
-    lines += ["", "Plots: deletion_insertion.png, attention_heatmaps.png, causal_vs_attended.png.", ""]
-    if "pointing_game" in report:
-        lines += pointing_markdown(report["pointing_game"])
-    return "\n".join(lines)
+    return lines + [""]
 
 
 def write_pointing_only(out_dir, game):
@@ -244,8 +266,6 @@ def write(
 
     pointing_game: `pointing.pointing_game`'s result, the JSON's "pointing_game" section, if given.
     """
-    from jaxdrive.evaluation import faithfulness
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     own_heads = np.asarray([commands_lib.COMMAND_TO_HEAD[int(c)] for c in commands])

@@ -23,7 +23,7 @@ both towns and all six weathers, one frame every EVERY steps). Two targets:
 A frame counts for a target when the target has at least MIN_TARGET_PIXELS
 pixels. Methods, each under the frame's own command (the state's): attention
 (the most attended box), each saliency baseline pooled into the boxes
-(`faithfulness.saliency_box_scores`), ties broken at random; `random` is the
+(`saliency.box_scores`), ties broken at random; `random` is the
 chance level, the expected hit of a uniformly drawn box (the share of the
 boxes that hit, per frame). Boxes are the model's (`spec.boxes_image`),
 scaled from its input size to the 88 x 200 frame.
@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import commands as commands_lib
-from jaxdrive.evaluation import explain, faithfulness, saliency, suites
+from jaxdrive.evaluation import explain, frame_stats, saliency, suites
 from jaxdrive.sim import env, expert, render
 from jaxdrive.sim import scenarios as sim_scenarios
 from jaxdrive.sim import town as town_lib
@@ -183,7 +183,7 @@ def _scores_fn(predictor):
     def run(params, frames):
         images = predictor.images(frames)
         commands = jnp.full(frames.shape[:1], commands_lib.HEAD_TO_COMMAND[0], jnp.int32)
-        scores = faithfulness.saliency_box_scores(spec, params, images, means)
+        scores = saliency.box_scores(spec, params, images, means)
         if spec.variant != "no_attention":
             scores["attention"] = predictor.apply(params, images, commands)["attention_all"]
         return scores
@@ -197,19 +197,19 @@ def box_scores(predictor, params, frames, chunk=32):
     A model without attention has the saliency baselines only (pooled into the
     same boxes), so attention and no-attention models compare on them.
     """
-    return faithfulness.in_chunks(_scores_fn(predictor), params, (np.asarray(frames),), chunk)
+    return frame_stats.in_chunks(_scores_fn(predictor), params, (np.asarray(frames),), chunk)
 
 
 def summarise(scores, hits, valid, commands, seed=0):
     """Hit rates per target, method and group: {target: {"frames": {group: n}, "methods": ...}}.
 
     scores: {method: [N, heads, R]}; hits and valid: {target: bool [N, R] and [N]};
-    commands [N] codes. Each rate is faithfulness's {mean, ci95, n} over the frames.
+    commands [N] codes. Each rate is `frame_stats.mean_ci`'s {mean, ci95, n} over the frames.
     """
     own = np.asarray([commands_lib.COMMAND_TO_HEAD[int(c)] for c in commands])
     rows = np.arange(len(own))
     rng = np.random.default_rng(seed)
-    top = {m: faithfulness.argmax_random_ties(s[rows, own], rng) for m, s in scores.items()}
+    top = {m: frame_stats.argmax_random_ties(s[rows, own], rng) for m, s in scores.items()}
     out = {}
     for target in TARGETS:
         hit = hits[target]
@@ -220,7 +220,7 @@ def summarise(scores, hits, valid, commands, seed=0):
         out[target] = {
             "frames": {g: int(m.sum()) for g, m in groups.items()},
             "methods": {
-                m: {g: faithfulness.mean_ci(x[mask]) for g, mask in groups.items()}
+                m: {g: frame_stats.mean_ci(x[mask]) for g, mask in groups.items()}
                 for m, x in per_frame.items()
             },
         }

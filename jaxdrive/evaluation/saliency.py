@@ -120,4 +120,12 @@ def pool_to_boxes(maps, means):
     return jnp.einsum("bhyx,ryx->bhr", maps, jnp.asarray(means))
 
 
+def box_scores(spec, params, images, means):
+    """Each baseline's map pooled into the boxes: {name: [B, heads, R]} (BASELINES).
+
+    means: box_means(spec.boxes_image, spec.image_hw).
+    """
+    return {name: pool_to_boxes(fn(spec, params, images), means) for name, fn in BASELINES.items()}
+
+
 BASELINES = {"gradient": gradient_saliency, "grad_cam": grad_cam, "visual_backprop": visual_backprop}
