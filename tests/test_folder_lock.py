@@ -221,3 +221,24 @@ def test_sim_collection_holds_its_folders(tmp_path, monkeypatch):
     monkeypatch.setattr(sim_data, "collect", collect)
     data_sources.prepare(config, tmp_path / "run")
     assert held == ["sim", "sim_coverage"]
+
+
+def test_make_collect_waits_for_the_folders_writer(tmp_path):
+    """`make collect` (jaxdrive.sim_data) into a folder another process holds: it waits, saying so."""
+    folder = tmp_path / "sim"
+    with folder_lock.writer(folder, "collecting 60 episodes in town1"):
+        collect = subprocess.Popen(
+            [sys.executable, "-m", "jaxdrive.sim_data", f"--out={folder}", "--episodes=1"],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            line = collect.stderr.readline()
+            assert f"waiting for process {os.getpid()} (collecting 60 episodes in town1)" in line
+            assert "before collecting 1 episodes" in line
+            assert not list(folder.glob(corl2017.FILE_GLOB))
+        finally:
+            collect.kill()
+            collect.communicate(timeout=60)
