@@ -76,7 +76,7 @@ _NUMBERS = (
     ("max_checkpoints_to_keep", 1, None, "int"),
     ("seed", 0, None, "int"),
     ("data.num_workers", 0, None, "int"),
-    ("data.validation_fraction", (0,), (1,), "real"),
+    ("data.validation_fraction", 0, (1,), "real"),  # 0: no validation split
 )
 _SYNTHETIC_NUMBERS = (
     ("data.synthetic_files", 1, None, "int"),

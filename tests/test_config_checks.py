@@ -40,6 +40,8 @@ def test_a_bad_value_is_a_clear_error(smoke_config, field, value, match):
 
 def test_the_experiments_pass(smoke_config):
     config_checks.check_config(smoke_config)
+    smoke_config.data.validation_fraction = 0.0  # no validation split
+    config_checks.check_config(smoke_config)
     smoke_config.data.source = "sim"
     smoke_config.lr_schedule = "warmup_cosine"
     config_checks.check_config(smoke_config)
@@ -79,8 +81,12 @@ def test_the_experiments_pass(smoke_config):
         ("model.pool_size", (4,), "config.model.pool_size=(4,): expected (height, width)"),
         ("model.head_sizes", (512, 0), "config.model.head_sizes=(512, 0): expected integers >= 1"),
         ("data.num_workers", -1, "config.data.num_workers=-1: expected an integer >= 0"),
-        ("data.validation_fraction", 0.0, "config.data.validation_fraction=0.0: expected a number in (0, 1)"),
-        ("data.validation_fraction", 1.0, "config.data.validation_fraction=1.0: expected a number in (0, 1)"),
+        (
+            "data.validation_fraction",
+            -0.1,
+            "config.data.validation_fraction=-0.1: expected a number in [0, 1)",
+        ),
+        ("data.validation_fraction", 1.0, "config.data.validation_fraction=1.0: expected a number in [0, 1)"),
         ("data.synthetic_files", 0, "config.data.synthetic_files=0: expected an integer >= 1"),
         (
             "data.synthetic_frames_per_file",
