@@ -10,6 +10,7 @@ so a kill mid-save leaves the previous checkpoint intact.
 """
 
 import json
+import os
 import re
 import sys
 from pathlib import Path
@@ -87,7 +88,7 @@ def _resolve_step(mngr, step):
 def restore_config(mngr, step=None):
     """The experiment config saved with a checkpoint, as a locked ConfigDict."""
     step = _resolve_step(mngr, step)
-    _quiet_closed_loop_callbacks()
+    _quiet_failed_restore_leftovers()
     try:
         restored = mngr.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))
     except Exception as e:  # orbax raises many types for damaged directories
@@ -116,7 +117,7 @@ def restore(mngr, abstract_state, step=None):
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None) or local),
         abstract_state,
     )
-    _quiet_closed_loop_callbacks()
+    _quiet_failed_restore_leftovers()
     try:
         restored = mngr.restore(
             step,
@@ -132,24 +133,29 @@ def restore(mngr, abstract_state, step=None):
     return restored["state"], restored["data"], step
 
 
-def _quiet_closed_loop_callbacks():
-    """Drops the 'Event loop is closed' RuntimeErrors that follow a failed restore.
+def _quiet_failed_restore_leftovers():
+    """Drops the unraisable exceptions that a failed restore leaves behind.
 
-    A failed orbax restore leaves TensorStore reads in flight; when they finish,
-    their callbacks find orbax's event loop closed, and Python prints each one as
-    an unraisable traceback around the restore's one-line error. Only those go;
-    the hook is set before a restore, as the first may come before its error.
+    A failed orbax restore leaves its other array reads unfinished: when a
+    TensorStore read still in flight finishes, its callback finds orbax's event
+    loop closed ('Event loop is closed'), and each abandoned read coroutine of
+    orbax, collected, raises its own copy of the read error with TensorStore's
+    whole spec in it. Python prints each as a traceback around the restore's
+    one-line error. Only those go; the hook is set before a restore, as the
+    first may come before its error.
     """
     previous = sys.unraisablehook
-    if getattr(previous, "drops_closed_loop_callbacks", False):
+    if getattr(previous, "drops_failed_restore_leftovers", False):
         return
 
     def hook(unraisable):
-        error = unraisable.exc_value
-        if not (isinstance(error, RuntimeError) and str(error) == "Event loop is closed"):
+        error, code = unraisable.exc_value, getattr(unraisable.object, "cr_code", None)
+        closed_loop = isinstance(error, RuntimeError) and str(error) == "Event loop is closed"
+        orbax_read = code is not None and f"{os.sep}orbax{os.sep}" in code.co_filename
+        if not (closed_loop or orbax_read):
             previous(unraisable)
 
-    hook.drops_closed_loop_callbacks = True
+    hook.drops_failed_restore_leftovers = True
     sys.unraisablehook = hook
 
 
