@@ -36,13 +36,13 @@ endif
 
 install: $(STAMP)
 
-# The oneDNN conv library (jaxdrive/models/onednn) is compiled last; where it cannot be, that
+# The oneDNN conv library (jaxdrive/ops/onednn) is compiled last; where it cannot be, that
 # step warns and the model keeps XLA's convs.
-$(STAMP): pyproject.toml requirements.lock jaxdrive/models/onednn/conv_ffi.cc
+$(STAMP): pyproject.toml requirements.lock jaxdrive/ops/onednn/conv_ffi.cc
 	test -x $(PY) || $(PYTHON_BOOT) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip==26.1
 	$(PY) -m pip install --quiet -c requirements.lock -e '.[dev,onednn]'
-	$(PY) -m jaxdrive.models.onednn.build || echo "warning: the oneDNN conv library was not built"
+	$(PY) -m jaxdrive.ops.onednn.build || echo "warning: the oneDNN conv library was not built"
 	touch $(STAMP)
 
 # The CARLA 0.9.x client for the Leaderboard agent (docs/carla.md).

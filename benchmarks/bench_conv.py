@@ -4,7 +4,7 @@ Per layer and resolution (88 x 200 and 264 x 600, batch 64 by default): the
 forward, and forward + backward as training runs it (a backbone layer: conv,
 bias and ReLU; weight gradient, and the input gradient except on the first
 layer), for every algorithm of
-`jaxdrive.models.conv` that applies (the oneDNN ones where the library is
+`jaxdrive.ops.conv` that applies (the oneDNN ones where the library is
 built; `onednn_bf16`, inexact, is timed too but never counted as fastest). GFLOP/s count the direct conv's
 multiply-adds (x2; x3 forward+backward, x2 on the first layer), so Winograd's
 saved multiplications show as a higher rate. Then the model's training step
@@ -24,7 +24,8 @@ def layer_timings(hw, batch, calls):
     """{layer: {algorithm: {forward_ms, forward_backward_ms, *_gflop_per_s}}} at input `hw`."""
     import jax.numpy as jnp
 
-    from jaxdrive.models import backbone, conv
+    from jaxdrive.models import backbone
+    from jaxdrive.ops import conv
 
     out = {}
     for i, shape in enumerate(backbone.layer_shapes(hw)):
@@ -54,7 +55,8 @@ def auto_choice(hw, batch, measured):
     """'auto' at this batch: the cached choice per layer, else this run's fastest (and cache it)."""
     import jax.numpy as jnp
 
-    from jaxdrive.models import backbone, conv
+    from jaxdrive.models import backbone
+    from jaxdrive.ops import conv
 
     shapes = backbone.layer_shapes(hw)
     rows = list(measured.values())
@@ -110,7 +112,7 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, calls=3):
 
 def rows(result):
     """Table rows (4 columns) for benchmarks.run's table."""
-    from jaxdrive.models import conv
+    from jaxdrive.ops import conv
 
     out = []
     for key, r in result.items():

@@ -385,7 +385,7 @@ def run(config, batch_size=64, rounds=5, steps_per_round=2, with_torch=True, bf1
 
 def _add_onednn_models(config, batch, bf16, result, fns):
     """The oneDNN convolutions (model.conv_impl, issue 18) beside the config's own, where built."""
-    from jaxdrive.models import onednn
+    from jaxdrive.ops import onednn
 
     if not onednn.available():
         result["onednn"] = f"not timed: {onednn.reason()}"

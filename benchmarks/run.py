@@ -50,7 +50,7 @@ def _have_torch():
 def _device_info():
     import jax
 
-    from jaxdrive.models import conv
+    from jaxdrive.ops import conv
 
     d = jax.devices()[0]
     return {

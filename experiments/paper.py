@@ -52,7 +52,7 @@ def get_config(arg=None):
     c.model.head_sizes = (512, 128, 50, 10)
     # 'float32' (faithful) or 'bfloat16': compute dtype; parameters stay float32.
     c.model.compute_dtype = "float32"
-    # Convolution algorithms (jaxdrive/models/conv.py): 'xla' (XLA's own), 'auto'
+    # Convolution algorithms (jaxdrive/ops/conv.py): 'xla' (XLA's own), 'auto'
     # (measured once per shape, cached on disk), one algorithm, or one per layer.
     c.model.conv_impl = "xla"
     # The RoI pool's gradient (jaxdrive/models/roi.py): 'autodiff' (of the max

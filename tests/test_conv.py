@@ -13,7 +13,8 @@ from jax import lax
 from experiments import paper
 from jaxdrive import augment, config_checks, losses, train
 from jaxdrive.data import corl2017
-from jaxdrive.models import backbone, conv, driving_model
+from jaxdrive.models import backbone, driving_model
+from jaxdrive.ops import conv
 from jaxdrive.train_state import create_train_state
 
 RESOLUTIONS = ((88, 200), (264, 600))
@@ -62,7 +63,7 @@ def test_forward_and_gradients_match_xla_conv(hw, layer, name):
     assert max(errors.values()) < 1e-5, errors
 
 
-# Today's layers.conv, frozen: the default must stay this, bit for bit.
+# Today's xla_conv.conv, frozen: the default must stay this, bit for bit.
 def _todays_direct(x, w, stride):
     return lax.conv_general_dilated(
         x, w, (stride, stride), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")

@@ -1,7 +1,7 @@
 """The oneDNN conv algorithms (FFI custom calls): exact in fp32, bf16 within its tolerance, the fallback.
 
 Skipped, with the reason, where the library is not built or does not load
-(`make install` builds it; `python -m jaxdrive.models.onednn.build --strict` says why not).
+(`make install` builds it; `python -m jaxdrive.ops.onednn.build --strict` says why not).
 """
 
 import functools
@@ -15,7 +15,8 @@ import pytest
 from jax import lax
 
 from jaxdrive.data import corl2017
-from jaxdrive.models import backbone, conv, onednn
+from jaxdrive.models import backbone
+from jaxdrive.ops import conv, onednn
 from tests import test_conv
 
 needs_library = pytest.mark.skipif(

@@ -17,14 +17,15 @@ from jax import lax
 
 from jaxdrive import commands as commands_lib
 from jaxdrive.evaluation import explain
-from jaxdrive.models import backbone, driving_model, layers
+from jaxdrive.models import backbone, driving_model
+from jaxdrive.ops import xla_conv
 
 
 def conv_activations(backbone_params, images):
     """Every backbone layer's maps after its ReLU: [[B, h_l, w_l, C_l]] for the 5 layers."""
     x, out = images, []
     for p, (_, stride, _) in zip(backbone_params, backbone.LAYERS, strict=True):
-        x = jax.nn.relu(layers.conv(p, x, stride))
+        x = jax.nn.relu(xla_conv.conv(p, x, stride))
         out.append(x)
     return out
 

@@ -2,7 +2,8 @@
 
 import jax
 
-from jaxdrive.models import conv, layers
+from jaxdrive.models import layers
+from jaxdrive.ops import conv
 
 # (kernel, stride, output channels) per layer, paper Table 1.
 LAYERS = ((5, 2, 24), (5, 2, 36), (5, 2, 48), (3, 1, 64), (3, 1, 64))

@@ -13,7 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import commands as commands_lib
-from jaxdrive.models import attention, backbone, conv, heads, layers, roi
+from jaxdrive.models import attention, backbone, heads, layers, roi
+from jaxdrive.ops import conv
 
 VARIANTS = ("attention", "no_attention", "independent_rois")
 

@@ -1,4 +1,4 @@
-"""Compile conv_ffi.cc into _conv_ffi.so beside it: `python -m jaxdrive.models.onednn.build`.
+"""Compile conv_ffi.cc into _conv_ffi.so beside it: `python -m jaxdrive.ops.onednn.build`.
 
 `make install` runs this after the pip install. It never fails the install: when
 g++, oneDNN's headers or library, or XLA's FFI headers are missing, or the
@@ -149,7 +149,7 @@ def main(argv=None):
             file=sys.stderr,
         )
         return 1 if args.strict else 0
-    from jaxdrive.models import onednn
+    from jaxdrive.ops import onednn
 
     status = onednn.status(path)
     if status.available:

@@ -5,7 +5,7 @@ Every algorithm of ALGORITHMS computes the same sums as `lax.conv_general_dilate
 so the choice among them is one of speed only (INEXACT ones, named only, trade
 precision too):
 
-- `xla`: today's path, `layers.conv` as it is (XLA's convolution; strided convs
+- `xla`: today's path, `xla_conv.conv` as it is (XLA's convolution; strided convs
   on >= 8 channels take their gradients via space-to-depth). The default.
 - `winograd`: Winograd F(2,3) for 3x3 stride-1 convs. Input and output
   transforms are elementwise, the core is one batched matmul over the 16
@@ -13,7 +13,7 @@ precision too):
   the usual points 0, +-1, +-2 missed by up to 9e-6 relative at batch 2,
   too near the 1e-5 bound to keep.)
 - `space_to_depth`: a stride-s conv as a stride-1 conv over s x s blocks
-  (`layers._conv_space_to_depth`), forward and backward;
+  (`xla_conv.space_to_depth`), forward and backward;
   `space_to_depth_winograd`: the same with the inner 3x3 conv (5x5 stride 2)
   as Winograd F(2,3).
 - `chunked_wgrad`: forward and input gradient as `xla`; the weight gradient as
@@ -21,7 +21,7 @@ precision too):
   batch x spatial axis, summed (a `custom_vjp`).
 - `im2col`: explicit patches times the [k*k*C, out] weight matrix, one GEMM.
 - `onednn`: oneDNN's convolution primitives (forward with bias, backward data,
-  backward weights + bias) as XLA FFI custom calls (`jaxdrive.models.onednn`,
+  backward weights + bias) as XLA FFI custom calls (`jaxdrive.ops.onednn`,
   a C++ library that `make install` builds). Operands in x's dtype, exact in
   fp32 like the others. Applies to every layer where the library loads and the
   backend is the CPU, to none elsewhere. In the backbone (`conv_relu`) it also
@@ -59,7 +59,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import files
-from jaxdrive.models import layers, onednn
+from jaxdrive.ops import onednn, xla_conv
 
 # Exact algorithms (fp32: within 1e-5 of XLA's conv), the ones 'auto' measures.
 ALGORITHMS = (
@@ -101,7 +101,7 @@ def applies(name, kernel, stride):
 def conv(params, x, stride, algorithm="xla"):
     """VALID convolution of NHWC `x` with HWIO weights, plus bias, by `algorithm`."""
     if algorithm == "xla":
-        return layers.conv(params, x, stride)
+        return xla_conv.conv(params, x, stride)
     if algorithm in ONEDNN:
         return _onednn(params, x, stride, algorithm)
     w = params["w"].astype(x.dtype)
@@ -179,11 +179,11 @@ def _winograd(x, w, stride):
 
 
 def _space_to_depth(x, w, stride):
-    return layers._conv_space_to_depth(x, w, stride)
+    return xla_conv.space_to_depth(x, w, stride)
 
 
 def _space_to_depth_winograd(x, w, stride):
-    return layers._conv_space_to_depth(x, w, stride, inner=_winograd)
+    return xla_conv.space_to_depth(x, w, stride, inner=_winograd)
 
 
 def _patches(x, kernel, stride):
@@ -222,19 +222,19 @@ def _weight_grad_chunked(x, g, kernel, stride, chunks=CHUNKS):
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
 def _chunked_wgrad(x, w, stride):
-    return layers._conv_direct(x, w, stride)
+    return xla_conv.direct(x, w, stride)
 
 
 def _chunked_wgrad_fwd(x, w, stride):
-    return layers._conv_direct(x, w, stride), (x, w)
+    return xla_conv.direct(x, w, stride), (x, w)
 
 
 def _chunked_wgrad_bwd(stride, residuals, g):
     x, w = residuals
-    if stride > 1 and x.shape[-1] >= layers.SPACE_TO_DEPTH_MIN_CHANNELS:  # as `xla`
-        input_conv = functools.partial(layers._conv_space_to_depth, w=w, stride=stride)
+    if stride > 1 and x.shape[-1] >= xla_conv.SPACE_TO_DEPTH_MIN_CHANNELS:  # as `xla`
+        input_conv = functools.partial(xla_conv.space_to_depth, w=w, stride=stride)
     else:
-        input_conv = functools.partial(layers._conv_direct, w=w, stride=stride)
+        input_conv = functools.partial(xla_conv.direct, w=w, stride=stride)
     _, vjp = jax.vjp(input_conv, x)
     (dx,) = vjp(g)
     return dx, _weight_grad_chunked(x, g, w.shape[0], stride).astype(w.dtype)
