@@ -52,7 +52,7 @@ class Predictor:
 
 
 def create(config, key):
-    """Builds the model an experiment config describes: (Predictor, params, a pytree of float32)."""
+    """The model an experiment config describes: (its Predictor, params: a pytree of float32 arrays)."""
     spec = spec_from_config(config.model)
     return Predictor(spec), driving_model.init(spec, key)
 
