@@ -59,6 +59,12 @@ def get_config(arg=None):
     # trees; a tie splits evenly) or 'argmax' (each bin's gradient to its one
     # argmax cell, as torchvision; x1.4 faster pool backward at 264 x 600).
     c.model.roi_grad = "autodiff"
+    # Attention levers (docs/design.md, "Attention that follows the scene"); the
+    # paper's values turn each off. alpha = softmax(logits / temperature).
+    c.model.attention_temperature = 1.0
+    # Training only: the chance that a head's most attended box is removed
+    # (its weight set to 0, the rest renormalised) for a sample.
+    c.model.top_box_dropout = 0.0
 
     c.data = ml_collections.ConfigDict()
     # 'corl2017': a folder of CoRL2017 files (corl2017_dir); 'synthetic':
@@ -114,6 +120,17 @@ def get_config(arg=None):
 
     c.batch_size = 64
     c.learning_rate = 1e-4
+    # The attention logit layer's learning rate, as a multiple of learning_rate.
+    c.attention_lr_scale = 1.0
+    # Terms added to the steering loss, over every head on every frame:
+    # balance_weight * (log R - H(batch-mean alpha)), the load balance of
+    # mixture-of-experts routers; entropy_weight * (max(0, entropy_floor - H(alpha))^2
+    # + max(0, H(alpha) - entropy_ceiling)^2), a ceiling of 0 being none.
+    c.attention_loss = ml_collections.ConfigDict()
+    c.attention_loss.balance_weight = 0.0
+    c.attention_loss.entropy_weight = 0.0
+    c.attention_loss.entropy_floor = 0.0
+    c.attention_loss.entropy_ceiling = 0.0
     # 'constant' (the paper) or 'warmup_cosine': linear warm-up over warmup_steps,
     # then cosine decay to learning_rate * final_lr_fraction at the last step.
     c.lr_schedule = "constant"

@@ -14,7 +14,7 @@ import numbers
 import sys
 
 import data_pipelines.corl2017 as corl2017_tfds
-from jaxdrive import dagger, data_sources, errors, models, sim_data, train_state
+from jaxdrive import dagger, data_sources, errors, losses, models, sim_data, train_state
 from jaxdrive.models import backbone
 from jaxdrive.sim import town as town_lib
 from jaxdrive.sim import weather as weather_lib
@@ -30,6 +30,8 @@ def check_config(config):
     # name and a negative warmup can be checked here.
     total_steps = rounds.total_steps if config.num_train_steps > 0 else sys.maxsize
     train_state.learning_rate(config, total_steps)
+    train_state.check_attention_lr_scale(config)
+    losses.check_attention_loss(config)
     _check_data(config.data)
     if rounds.count:
         _check_sim(config.data.sim)

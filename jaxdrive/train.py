@@ -30,6 +30,7 @@ from jaxdrive import (
     train_state,
 )
 from jaxdrive import checkpoint as ckpt
+from jaxdrive import commands as commands_lib
 from jaxdrive.evaluation import offline
 from jaxdrive.metrics_writer import MetricsWriter
 
@@ -48,19 +49,28 @@ def train_step(config, state, batch, key):
     is False) so the caller can stop or skip with the last good parameters.
     """
     frames = batch["frames"]
+    step_key = jax.random.fold_in(key, state.step)
     if config.data.augment:
-        frames = augment.augment(jax.random.fold_in(key, state.step), frames)
+        frames = augment.augment(step_key, frames)
+    dropout_key = jax.random.fold_in(step_key, 1) if config.model.get("top_box_dropout", 0.0) else None
 
     def loss_fn(params):
-        outputs = state.predictor.predict(params, frames, batch["command"])
-        return losses.steer_loss(outputs, batch["steer"]), outputs
+        outputs = state.predictor.predict(params, frames, batch["command"], dropout_key=dropout_key)
+        terms = losses.attention_terms(config, outputs)
+        steer = losses.steer_loss(outputs, batch["steer"])
+        return steer + sum(terms.values()), (outputs, steer, terms)
 
-    (loss, outputs), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+    (_, (outputs, loss, terms)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
     grad_norm = optax.tree.norm(grads)
     finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
     new = jax.tree.map(lambda a, b: jnp.where(finite, a, b), state.apply_gradients(grads), state)
     mae = jnp.mean(jnp.abs(outputs["steer"] - batch["steer"]))
-    return new, {"loss": loss, "grad_norm": grad_norm, "finite": finite, "mae": mae}
+    metrics = {"loss": loss, "grad_norm": grad_norm, "finite": finite, "mae": mae}
+    if outputs["attention_all"] is not None:  # how sharp, and how input-dependent, the attention is
+        metrics["attention_entropy"] = jnp.mean(losses.entropy(outputs["attention_all"]))
+        metrics["attention_balance"] = losses.attention_balance(outputs["attention_all"]) / commands_lib.NUM_HEADS
+    metrics.update({f"loss_{k}": v for k, v in terms.items()})
+    return new, metrics
 
 
 def num_train_steps(config, steps_per_epoch):
@@ -204,6 +214,7 @@ class Hooks:
                 "images_per_s": rate * c.batch_size,
                 "skipped_batches": self.skipped,
             }
+            values.update({k: float(v) for k, v in metrics.items() if k.startswith(("attention_", "loss_"))})
             self.log.write("train", step, values)
             self.bar.set_postfix(loss=f"{values['loss']:.4f}", img_s=f"{values['images_per_s']:.1f}")
             self.window, self.window_start = [], time.perf_counter()

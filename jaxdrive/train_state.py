@@ -55,8 +55,30 @@ def learning_rate(config, total_steps):
 
 
 def create_optimizer(config, total_steps=1):
-    """Adam at the config's learning rate (the paper: constant 1e-4)."""
-    return optax.adam(learning_rate(config, total_steps))
+    """Adam at the config's learning rate (the paper: constant 1e-4).
+
+    config.attention_lr_scale != 1 gives the attention's logit layer its own
+    Adam at that multiple of the learning rate (optax.multi_transform). Adam
+    moves every weight by about the learning rate per step, and the joint
+    logit layer reads 48 x 1,024 non-negative inputs, so one step can move a
+    logit by up to lr x sum_i |r_i|: a far larger step than any other layer's.
+    """
+    lr = learning_rate(config, total_steps)
+    scale = check_attention_lr_scale(config)
+    if scale == 1.0:
+        return optax.adam(lr)
+    scaled = (lambda step: lr(step) * scale) if callable(lr) else lr * scale
+    labels = lambda params: {k: jax.tree.map(lambda _: "attention" if k == "attention" else "rest", v)
+                             for k, v in params.items()}  # fmt: skip
+    return optax.multi_transform({"attention": optax.adam(scaled), "rest": optax.adam(lr)}, labels)
+
+
+def check_attention_lr_scale(config):
+    """config.attention_lr_scale as a float; a one-line error unless it is > 0."""
+    scale = float(config.get("attention_lr_scale", 1.0))
+    if not scale > 0:
+        raise ValueError(f"config.attention_lr_scale={scale}: expected a value > 0")
+    return scale
 
 
 def create_train_state(config, key, total_steps=1):

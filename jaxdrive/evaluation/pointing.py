@@ -87,7 +87,7 @@ def route_agent(state):
     return nearest[:v], nearest[v:]
 
 
-def _sample(state):
+def sample(state):
     """What the game reads of one state: frame, class map, the route agent's class map, command."""
     vehicle, pedestrian = route_agent(state)
     sc = state.scenario
@@ -113,7 +113,7 @@ def _drive(scenarios, keys, samples, every):
     def episode(key, scenario):
         def body(state, _):
             state, _ = env.rollout(expert.policy, state, every)
-            return state, _sample(state)
+            return state, sample(state)
 
         return jax.lax.scan(body, env.reset(key, scenario), None, length=samples)[1]
 

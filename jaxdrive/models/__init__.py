@@ -35,12 +35,15 @@ class Predictor:
         """uint8 frames [B, h, w, 3] -> the model's input, float32 [B, H, W, 3] in [0, 1]."""
         return preprocess.frames_to_images(frames, self.spec.image_hw)
 
-    def apply(self, params, images, commands):
-        """The model on `images` [B, H, W, 3] in [0, 1] (saliency maps differentiate them)."""
-        return driving_model.apply(self.spec, params, images, commands)
+    def apply(self, params, images, commands, dropout_key=None):
+        """The model on `images` [B, H, W, 3] in [0, 1] (saliency maps differentiate them).
 
-    def predict(self, params, frames, commands):
-        return self.apply(params, self.images(frames), commands)
+        dropout_key: the train step's key of the top-box dropout, if the model has one.
+        """
+        return driving_model.apply(self.spec, params, images, commands, dropout_key=dropout_key)
+
+    def predict(self, params, frames, commands, dropout_key=None):
+        return self.apply(params, self.images(frames), commands, dropout_key)
 
     def __call__(self, params, frames, commands):
         if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:

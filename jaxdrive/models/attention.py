@@ -33,11 +33,25 @@ def independent_logits(params, regions):
     return jnp.einsum("brf,hf->bhr", regions, w) + params["b"].astype(regions.dtype)
 
 
-def attend(logits, regions):
-    """Softmax over regions, then the weighted sum r_a = sum_i alpha_i r_i.
+def weights(logits, temperature=1.0):
+    """alpha = softmax(logits / temperature) over regions: [B, heads, R] float32 (the paper: T = 1)."""
+    logits = logits.astype(jnp.float32)
+    return jax.nn.softmax(logits if temperature == 1.0 else logits / temperature, axis=-1)
 
-    Returns (alpha [B, heads, R] float32, r_a [B, heads, F]).
+
+def attended(alpha, regions):
+    """The weighted sum r_a = sum_i alpha_i r_i: alpha [B, heads, R], regions [B, R, F] -> [B, heads, F]."""
+    return jnp.einsum("bhr,brf->bhf", alpha.astype(regions.dtype), regions)
+
+
+def drop_top_box(key, alpha, rate):
+    """Top-box dropout (training only): each head's most attended box removed with chance `rate`.
+
+    alpha [B, heads, R] -> the same weights with, for each (sample, head)
+    drawn, the top box's weight set to 0 and the rest renormalised to sum 1,
+    so no head can rely on one box alone. The removed box gets no gradient.
     """
-    alpha = jax.nn.softmax(logits.astype(jnp.float32), axis=-1)
-    attended = jnp.einsum("bhr,brf->bhf", alpha.astype(regions.dtype), regions)
-    return alpha, attended
+    top = jax.nn.one_hot(jnp.argmax(alpha, axis=-1), alpha.shape[-1], dtype=alpha.dtype)
+    drop = jax.random.bernoulli(key, rate, alpha.shape[:-1])[..., None] & (top > 0)
+    kept = jnp.where(drop, 0.0, alpha)
+    return kept / jnp.sum(kept, axis=-1, keepdims=True)

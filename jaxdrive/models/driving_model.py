@@ -34,6 +34,8 @@ class ModelSpec:
     boxes_feature: np.ndarray  # [R, 4] feature-map cells
     conv_impl: tuple = ("xla",) * len(backbone.LAYERS)  # a `conv.ALGORITHMS` name per layer
     roi_grad: str = "autodiff"  # the RoI pool's gradient, one of `roi.GRADS`
+    attention_temperature: float = 1.0  # alpha = softmax(logits / T); 1 is the paper's
+    top_box_dropout: float = 0.0  # training only: chance of removing a head's top box (0: the paper)
 
     @property
     def num_regions(self):
@@ -69,6 +71,17 @@ def spec_from_config(model_config, measure_conv=True):
     roi_grad = model_config.get("roi_grad", "autodiff")
     if roi_grad not in roi.GRADS:
         raise ValueError(f"config.model.roi_grad={roi_grad!r}: expected one of {roi.GRADS}")
+    temperature = float(model_config.get("attention_temperature", 1.0))
+    if not temperature > 0:
+        raise ValueError(f"config.model.attention_temperature={temperature}: expected a value > 0")
+    dropout = float(model_config.get("top_box_dropout", 0.0))
+    if not 0 <= dropout < 1:
+        raise ValueError(f"config.model.top_box_dropout={dropout}: expected a value in [0, 1)")
+    if variant == "no_attention" and (temperature != 1.0 or dropout):
+        raise ValueError(
+            "config.model.attention_temperature and top_box_dropout: the 'no_attention' variant has no "
+            "attention; expected 1.0 and 0.0"
+        )
     return ModelSpec(
         variant=variant,
         image_hw=image_hw,
@@ -81,6 +94,8 @@ def spec_from_config(model_config, measure_conv=True):
         boxes_feature=roi.image_to_feature_boxes(boxes, image_hw, feature_hw),
         conv_impl=conv_impl,
         roi_grad=roi_grad,
+        attention_temperature=temperature,
+        top_box_dropout=dropout,
     )
 
 
@@ -101,18 +116,21 @@ def init(spec, key):
     return params
 
 
-def apply(spec, params, images, commands):
+def apply(spec, params, images, commands, dropout_key=None):
     """Steering for each sample's command.
 
     Args:
       images: [B, H, W, 3] float in [0, 1], H x W = spec.image_hw.
       commands: [B] CoRL2017 command codes (0/2/3/4/5).
+      dropout_key: training only, with spec.top_box_dropout > 0: the key of
+        the top-box dropout (`attention.drop_top_box`); None at inference.
     Returns a dict:
       steer [B]; steer_all [B, heads];
       attention [B, R] (the command's alpha) and attention_all [B, heads, R],
       both None for 'no_attention'.
     """
-    return apply_from_features(spec, params, backbone_features(spec, params, images), commands)
+    features = backbone_features(spec, params, images)
+    return apply_from_features(spec, params, features, commands, dropout_key=dropout_key)
 
 
 def backbone_features(spec, params, images):
@@ -133,7 +151,9 @@ def apply_with(spec, params, images, commands, attention_override=None, region_m
     return apply_from_features(spec, params, features, commands, attention_override, region_mask)
 
 
-def apply_from_features(spec, params, features, commands, attention_override=None, region_mask=None):
+def apply_from_features(
+    spec, params, features, commands, attention_override=None, region_mask=None, dropout_key=None
+):
     """`apply_with` from the last conv layer's maps [B, H', W', 64] (Grad-CAM's input)."""
     batch = features.shape[0]
     n = commands_lib.NUM_HEADS
@@ -152,7 +172,10 @@ def apply_from_features(spec, params, features, commands, attention_override=Non
             logits = attention.joint_logits(params["attention"], regions)
         else:
             logits = attention.independent_logits(params["attention"], regions)
-        alpha, head_in = attention.attend(logits, regions)
+        alpha = attention.weights(logits, spec.attention_temperature)
+        if dropout_key is not None and spec.top_box_dropout > 0:
+            alpha = attention.drop_top_box(dropout_key, alpha, spec.top_box_dropout)
+        head_in = attention.attended(alpha, regions)
         if attention_override is not None:
             alpha = attention_override.astype(jnp.float32)
             head_in = jnp.einsum("bhr,brf->bhf", alpha.astype(regions.dtype), regions)
@@ -208,7 +231,7 @@ def steer_from_region_terms(spec, params, terms, region_mask=None, attention_ove
     mask = jnp.ones(shape, jnp.float32) if region_mask is None else region_mask.astype(jnp.float32)
     b_a = params["attention"]["b"].astype(jnp.float32)  # [heads, R]
     logits = jnp.einsum("bkhr,bhrs->bkhs", mask, logit_terms) + b_a
-    alpha = jax.nn.softmax(logits, axis=-1)
+    alpha = jax.nn.softmax(logits / spec.attention_temperature, axis=-1)
     if attention_override is not None:
         alpha = attention_override.astype(jnp.float32)
     first = params["heads"][0]["b"].astype(jnp.float32)
