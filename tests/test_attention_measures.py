@@ -1,5 +1,7 @@
 """The attention's measures, the claims and the levers against collapse, on planted answers."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,7 +11,7 @@ import pytest
 from experiments import default, paper, smoke
 from jaxdrive import commands as commands_lib
 from jaxdrive import config_checks, errors, losses, models, train_state
-from jaxdrive.evaluation import attention_game, pointing
+from jaxdrive.evaluation import attention_game, attention_table, pointing
 from jaxdrive.evaluation import attention_measures as am
 from jaxdrive.models import attention
 from jaxdrive.sim import render
@@ -214,3 +216,25 @@ def test_measures_on_the_models_own_drives_are_deterministic():
     alpha = attention_game.attention_all(apply_fn, params, a["frame"])
     report = attention_game.drive_report(alpha, a, apply_fn.spec)
     assert set(report["heads"]) == set(commands_lib.HEAD_NAMES)
+
+
+def test_the_lever_table_reads_a_runs_measures_and_training(tmp_path):
+    spec = _spec()
+    rng = np.random.default_rng(4)
+    n = 40
+    data = _junction_data(n, rng)
+    data["command"] = np.asarray([2, 3, 4, 5] * (n // 4))
+    data["agent_classes"] = np.zeros((n, 88, 200), np.uint8)
+    alpha = np.full((n, 4, R), 1 / R)
+    report = {
+        "held_out": attention_game.held_out_report(alpha, data["command"], spec),
+        "expert_drives": attention_game.drive_report(alpha, data, spec),
+    }
+    (tmp_path / "eval").mkdir()
+    (tmp_path / "eval" / "attention.json").write_text(json.dumps(report))
+    lines = [{"kind": "train", "step": 10 * k, "steps_per_s": 2.0, "images_per_s": 128.0} for k in (1, 2)]
+    (tmp_path / "metrics.jsonl").write_text("\n".join(json.dumps(x) for x in lines))
+    assert attention_table.training(tmp_path) == (1280, 10.0)
+    text = attention_table.table([("uniform", str(tmp_path), "uniform attention")])
+    row = text.splitlines()[-1]
+    assert row.startswith("| uniform | uniform attention | 1k | 0 min | 3.87 / 3.87 / 3.87 / 3.87 | 0.00 / 0.00")

@@ -46,6 +46,9 @@ PASSAGE_LENGTH = {
     route_lib.STRAIGHT: 2 * town_lib.PASSAGE,
 }
 APPROACH_M = (5.0, 40.0)  # claim (b): junction distances along the route that count as an approach
+# Claim (b)'s pass line: the centroid's x correlates with the junction's, and moves with it by at
+# least this share of the junction's own movement (a near-uniform attention correlates, barely moving).
+JUNCTION_R, JUNCTION_SLOPE = 0.5, 0.2
 ROAD_BOX_SHARE = 0.5  # claim (c): a road box has at least this share of road or marking pixels
 SIDEWALK_BOX_SHARE = 0.2  # claim (d): a sidewalk box, of sidewalk pixels, centred right of the middle
 MARKING_BOX_SHARE = 0.05  # claim (d): a marking box, of lane-marking pixels
@@ -195,11 +198,13 @@ def claims(alpha_all, data, spec):
     c, _ = am.centroid_and_spread(alpha_all[rows, head[rows]], centres) if len(rows) else (np.zeros((0, 2)), 0)
     corr_x = am.correlation(c[:, 0], data["junction_xy"][rows, 0])
     corr_y = am.correlation(c[:, 1], data["junction_xy"][rows, 1])
+    slope = am.slope(c[:, 0], data["junction_xy"][rows, 0])
     out["b_junctions"] = {
         "frames": int(len(rows)),
         "centroid_x_vs_junction_x": corr_x,
+        "slope_x": slope,
         "centroid_y_vs_junction_y": corr_y,
-        "passes": bool(corr_x["r"] is not None and corr_x["r"] >= 0.5),
+        "passes": bool(corr_x["r"] is not None and corr_x["r"] >= JUNCTION_R and slope >= JUNCTION_SLOPE),
     }
 
     road = (classes == render.CLASS_ROAD) | (classes == render.CLASS_LANE_MARKING)

@@ -127,3 +127,11 @@ def correlation(x, y):
     r = float(np.clip(np.corrcoef(x, y)[0, 1], -0.999999, 0.999999))
     z, half = np.arctanh(r), 1.96 / np.sqrt(n - 3)
     return {"r": r, "ci95": [float(np.tanh(z - half)), float(np.tanh(z + half))], "n": int(n)}
+
+
+def slope(y, x):
+    """The least-squares slope of y on x ([N] each): how far y moves per unit of x (0 below 2 points)."""
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    if len(x) < 2 or x.var() == 0:
+        return 0.0
+    return float(((x - x.mean()) * (y - y.mean())).mean() / x.var())
