@@ -108,13 +108,13 @@ def test_the_junction_projects_to_the_frame_where_the_renderer_sees_it():
     state = env.reset(jax.random.key(0), attention_game_scenario())
     car = np.asarray(state.position)
     ahead = np.asarray([np.cos(state.heading), np.sin(state.heading)])
-    near, in_near = attention_game.project(state, jnp.asarray(car + 8 * ahead))
-    far, in_far = attention_game.project(state, jnp.asarray(car + 30 * ahead))
+    near, in_near = pointing.project(state, jnp.asarray(car + 8 * ahead))
+    far, in_far = pointing.project(state, jnp.asarray(car + 30 * ahead))
     assert bool(in_near) and bool(in_far)
     assert float(near[0]) == pytest.approx(0.5, abs=1e-4) and float(far[0]) == pytest.approx(0.5, abs=1e-4)
     horizon = (render.horizon_row() + 0.5) / render.OUT_H
     assert horizon < float(far[1]) < float(near[1])
-    behind, in_behind = attention_game.project(state, jnp.asarray(car - 10 * ahead))
+    behind, in_behind = pointing.project(state, jnp.asarray(car - 10 * ahead))
     assert not bool(in_behind)
 
 
@@ -206,15 +206,15 @@ def test_bad_lever_values_fail_with_one_line(field, value):
 @pytest.mark.slow
 def test_measures_on_the_models_own_drives_are_deterministic():
     config = smoke.get_config()
-    apply_fn, params = models.create(config, jax.random.PRNGKey(0))
-    policy = attention_game.model_policy(apply_fn.raw, apply_fn.spec.image_hw)
-    a, _ = attention_game.drive_frames(12, seed=3, policy=policy, params=params)
-    b, _ = attention_game.drive_frames(12, seed=3, policy=policy, params=params)
+    predictor, params = models.create(config, jax.random.PRNGKey(0))
+    policy = attention_game.model_policy(predictor)
+    a, _ = pointing.game_frames(12, seed=3, policy=policy, params=params)
+    b, _ = pointing.game_frames(12, seed=3, policy=policy, params=params)
     assert len(a["frame"]) > 0
     for key in a:
         np.testing.assert_array_equal(a[key], b[key])
-    alpha = attention_game.attention_all(apply_fn, params, a["frame"])
-    report = attention_game.drive_report(alpha, a, apply_fn.spec)
+    alpha = attention_game.attention_all(predictor, params, a["frame"])
+    report = attention_game.drive_report(alpha, a, predictor.spec)
     assert set(report["heads"]) == set(commands_lib.HEAD_NAMES)
 
 

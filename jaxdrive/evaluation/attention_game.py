@@ -3,11 +3,11 @@
 Frames come from closed-loop drives of the pointing game's episodes
 (`pointing.episodes`: corl2017 navigation_dynamic in both towns, all six
 weathers), one every `pointing.EVERY` steps, driven by the expert or by the
-model itself (`drive_frames`). Each frame carries the simulator's ground
-truth: its class map, the route agent's pixels, and the next junction on the
-route (`next_junction`: the centre of the passage the route takes through the
-next intersection, its distance along the route and its position projected
-into the frame).
+model itself (`pointing.game_frames` with `model_policy`). Each frame
+carries the simulator's ground truth: its class map, the route agent's
+pixels, and the next junction on the route (`pointing.junction_truth`: the
+centre of the passage the route takes through the next intersection, its
+distance along the route and its position projected into the frame).
 
 The paper's claims (Section 5, on its Figure 5), each measured here with the
 pass line docs/design.md states:
@@ -16,14 +16,13 @@ pass line docs/design.md states:
 - (b) junctions: on approach frames (a turn or straight command, the junction
   in view 5 to 40 m ahead) the command's head follows the junction: the
   correlation of its centroid x with the junction's projected x;
-- (c) search: on follow-lane frames with no junction within LOOKAHEAD m, the
+- (c) search: on follow-lane frames with no junction within
+  pointing.JUNCTION_LOOKAHEAD m, the
   turn heads keep looking at the road (their mass on road boxes above chance)
   and spread wider than on their approach frames;
 - (d) straight: on straight-command frames the straight head looks at both
   the right sidewalk and the lane markings (its mass on each above chance).
 """
-
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -31,20 +30,9 @@ import numpy as np
 
 from jaxdrive import commands as commands_lib
 from jaxdrive.evaluation import attention_measures as am
-from jaxdrive.evaluation import pointing, suites
-from jaxdrive.models import preprocess
-from jaxdrive.sim import dynamics, env, expert, render
-from jaxdrive.sim import route as route_lib
-from jaxdrive.sim import scenarios as sim_scenarios
-from jaxdrive.sim import town as town_lib
+from jaxdrive.evaluation import pointing
+from jaxdrive.sim import dynamics, env, render
 
-LOOKAHEAD = 60  # m (waypoints) of the route searched for the next junction
-# Passage lengths along the route (m), by command: route.build's arcs and straight passage.
-PASSAGE_LENGTH = {
-    route_lib.LEFT: town_lib.LEFT_TURN_RADIUS * np.pi / 2,
-    route_lib.RIGHT: town_lib.RIGHT_TURN_RADIUS * np.pi / 2,
-    route_lib.STRAIGHT: 2 * town_lib.PASSAGE,
-}
 APPROACH_M = (5.0, 40.0)  # claim (b): junction distances along the route that count as an approach
 # Claim (b)'s pass line: the centroid's x correlates with the junction's, and moves with it by at
 # least this share of the junction's own movement (a near-uniform attention correlates, barely moving).
@@ -55,96 +43,14 @@ MARKING_BOX_SHARE = 0.05  # claim (d): a marking box, of lane-marking pixels
 SIDES_MIN_FRAMES = 10
 
 
-def next_junction(state):
-    """The next intersection passage on the route: (ahead bool, distance m, xy [2], kind code).
-
-    kind is the passage's command (3 left, 4 right, 5 straight); ahead is False
-    when no passage's end lies within LOOKAHEAD m or its centre is behind the car.
-    """
-    route_xy, command, waypoints, _ = env.current_route(state)
-    k = jnp.arange(LOOKAHEAD)
-    index = jnp.minimum(state.route_index + k, waypoints - 1)
-    turn = command[index] != route_lib.FOLLOW
-    start = jnp.argmax(turn)
-    after = (~turn) & (k > start)
-    end = jnp.argmax(after) - 1  # the passage's last waypoint
-    kind = command[index[jnp.maximum(end, 0)]]
-    length = jnp.select([kind == code for code in PASSAGE_LENGTH], list(PASSAGE_LENGTH.values()), 0.0)
-    middle = jnp.round(end - length / 2).astype(jnp.int32)
-    ahead = turn.any() & after.any() & (middle > 0)
-    return ahead, middle.astype(jnp.float32), route_xy[index[jnp.clip(middle, 0, LOOKAHEAD - 1)]], kind
-
-
-def project(state, xy):
-    """A ground point xy [2] (m) -> (x, y) in the 88 x 200 frame, in [0, 1] when in view, and in_view."""
-    cam = render.camera_pose(state.position, state.heading)
-    rel = xy - cam
-    c, s = jnp.cos(state.heading), jnp.sin(state.heading)
-    forward, left, up = rel[0] * c + rel[1] * s, -rel[0] * s + rel[1] * c, -render.CAMERA_UP
-    cp, sp = np.cos(render.PITCH), np.sin(render.PITCH)
-    depth = forward * cp - up * sp
-    safe = jnp.where(depth > 1e-3, depth, 1e-3)
-    u = render.IMAGE_W / 2 + render.FOCAL * (-left / safe)
-    v = render.IMAGE_H / 2 + render.FOCAL * ((-forward * sp - up * cp) / safe)
-    x = u / render.IMAGE_W
-    y = (v - render.CROP_TOP) / (render.CROP_BOTTOM - render.CROP_TOP)
-    in_view = (depth > 1e-3) & (x >= 0) & (x <= 1) & (y >= 0) & (y <= 1)
-    return jnp.stack([x, y]), in_view
-
-
-def _sample(state):
-    """pointing's sample plus the junction's ground truth."""
-    out = pointing.sample(state)
-    ahead, distance, xy, kind = next_junction(state)
-    frame_xy, in_view = project(state, xy)
-    out.update(junction_ahead=ahead, junction_distance=distance, junction_xy=frame_xy,
-               junction_in_view=ahead & in_view, junction_kind=kind)  # fmt: skip
-    return out
-
-
-def model_policy(apply_raw, image_hw):
+def model_policy(predictor):
     """The model as a one-state policy(params, state) -> (steer, target speed), at the cruise speed."""
 
     def policy(params, state):
-        images = preprocess.frames_to_images(env.observe(state)[None], image_hw)
-        steer = apply_raw(params, images, state.command[None])["steer"][0]
+        steer = predictor.predict(params, env.observe(state)[None], state.command[None])["steer"][0]
         return steer, jnp.asarray(dynamics.CRUISE_SPEED, jnp.float32)
 
     return policy
-
-
-def _expert(params, state):
-    del params
-    return expert.policy(state)
-
-
-@functools.partial(jax.jit, static_argnames=("policy", "samples", "every"))
-def _drive(policy, params, scenarios, keys, samples, every):
-    def episode(key, scenario):
-        def body(state, _):
-            state, _ = env.rollout(functools.partial(policy, params), state, every)
-            return state, _sample(state)
-
-        return jax.lax.scan(body, env.reset(key, scenario), None, length=samples)[1]
-
-    return jax.vmap(episode)(keys, scenarios)
-
-
-def drive_frames(num_frames, seed=0, policy=None, params=None):
-    """About num_frames frames of drives of the pointing game's episodes, with their ground truth.
-
-    policy: `model_policy(...)` to let the model drive (params its weights);
-    None: the expert. Returns a dict of NumPy arrays (pointing.expert_frames'
-    keys plus junction_*), frames of finished episodes dropped, and the episodes.
-    """
-    ids = pointing.episodes(min(num_frames, 2 * len(suites.WEATHERS)))
-    samples = -(-num_frames // len(ids))
-    scenarios = jax.tree.map(jnp.asarray, sim_scenarios.stack([suites.episode_scenario(e) for e in ids]))
-    keys = jax.random.split(jax.random.key(seed), len(ids))
-    out = jax.device_get(_drive(policy or _expert, params, scenarios, keys, samples, pointing.EVERY))
-    out = {k: np.asarray(v).reshape(-1, *np.shape(v)[2:]) for k, v in out.items()}
-    keep = ~out.pop("done")
-    return {k: v[keep][:num_frames] for k, v in out.items()}, ids
 
 
 def _box_share(cover, mask):
@@ -168,7 +74,7 @@ def _passes_above(entry, line=0.0):
 def claims(alpha_all, data, spec):
     """Claims (a)-(d) on drive frames: {claim: {measures..., "passes": bool}}.
 
-    alpha_all [N, heads, R]: every head's attention on the frames of `data` (drive_frames).
+    alpha_all [N, heads, R]: every head's attention on the frames of `data` (`pointing.game_frames`).
     """
     centres = am.box_centres(spec.boxes_image, spec.image_hw)
     head = np.asarray([commands_lib.COMMAND_TO_HEAD[int(c)] for c in data["command"]])
@@ -275,65 +181,32 @@ def held_out_report(alpha_all, commands, spec):
     }
 
 
-def attention_all(apply_fn, params, frames, chunk=64):
+def attention_all(predictor, params, frames, chunk=64):
     """Every head's attention [N, heads, R] on uint8 frames [N, 88, 200, 3]."""
-    spec = apply_fn.spec
-    run = jax.jit(
-        lambda p, f: apply_fn.raw(
-            p, preprocess.frames_to_images(f, spec.image_hw), jnp.full(f.shape[:1], commands_lib.HEAD_TO_COMMAND[0])
-        )["attention_all"]
-    )
+
+    def run(p, f):
+        return predictor.predict(p, f, jnp.full(f.shape[:1], commands_lib.HEAD_TO_COMMAND[0]))["attention_all"]
+
+    run = jax.jit(run)
     out = [np.asarray(run(params, frames[i : i + chunk])) for i in range(0, len(frames), chunk)]
-    return np.concatenate(out) if out else np.zeros((0, commands_lib.NUM_HEADS, spec.num_regions))
+    return np.concatenate(out) if out else np.zeros((0, commands_lib.NUM_HEADS, predictor.spec.num_regions))
 
 
-def evaluate(config, apply_fn, params, workdir, frames=300, held_out=512, seed=0, own_drives=True):
-    """The attention's measures on held-out frames, the expert's drives and the model's own drives: a JSON dict."""
-    from jaxdrive.evaluation import faithfulness
+def evaluate(predictor, params, held_out=None, expert_drives=None, own_drives=True, frames=pointing.FRAMES, seed=0):
+    """The attention's measures, per head: a JSON dict with held_out, expert_drives and own_drives.
 
-    spec = apply_fn.spec
+    held_out: (frames, commands) of validation frames, or None; expert_drives:
+    `pointing.game_frames`'s result when the caller drove them already (else
+    driven here); own_drives: also let the model drive the same episodes.
+    """
+    spec = predictor.spec
     report = {"seed": seed}
-    if held_out:
-        f, _, commands = faithfulness.validation_frames(config, workdir, held_out)
-        report["held_out"] = held_out_report(attention_all(apply_fn, params, f), commands, spec)
-    drivers = [("expert_drives", None)]
+    if held_out is not None:
+        report["held_out"] = held_out_report(attention_all(predictor, params, held_out[0]), held_out[1], spec)
+    drives = {"expert_drives": expert_drives or pointing.game_frames(frames, seed)}
     if own_drives:
-        drivers.append(("own_drives", model_policy(apply_fn.raw, spec.image_hw)))
-    for name, policy in drivers:
-        data, ids = drive_frames(frames, seed, policy, params)
-        report[name] = drive_report(attention_all(apply_fn, params, data["frame"]), data, spec)
+        drives["own_drives"] = pointing.game_frames(frames, seed, model_policy(predictor), params)
+    for name, (data, ids) in drives.items():
+        report[name] = drive_report(attention_all(predictor, params, data["frame"]), data, spec)
         report[name]["episodes"] = [list(e) for e in ids]
     return report
-
-
-def main(argv):
-    import json
-    from pathlib import Path
-
-    from absl import flags
-
-    from jaxdrive.evaluation import restore
-
-    del argv
-    f = flags.FLAGS
-    config, apply_fn, params, step = restore.load_model(f.workdir, f.checkpoint)
-    report = {"step": step, **evaluate(config, apply_fn, params, f.workdir, f.frames, f.held_out, f.seed, f.own_drives)}
-    out = Path(f.out or Path(f.workdir) / "eval" / "attention.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=1))
-    print(f"step {step}: wrote {out}")
-
-
-if __name__ == "__main__":
-    from absl import flags
-
-    from jaxdrive import errors
-
-    flags.DEFINE_string("workdir", None, "Training work directory.", required=True)
-    flags.DEFINE_integer("checkpoint", None, "Step (default: the latest).")
-    flags.DEFINE_integer("frames", 300, "Frames of each kind of drive.")
-    flags.DEFINE_integer("held_out", 512, "Validation frames (0 skips them).")
-    flags.DEFINE_integer("seed", 0, "Seed of the drives' traffic.")
-    flags.DEFINE_bool("own_drives", True, "Also measure on the model's own closed-loop drives.")
-    flags.DEFINE_string("out", None, "Output JSON (default: WORKDIR/eval/attention.json).")
-    errors.run(main)

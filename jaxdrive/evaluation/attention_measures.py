@@ -22,17 +22,9 @@ shows") states each measure and each claim's pass line; `claims` applies them.
 
 import numpy as np
 
+from jaxdrive.evaluation.frame_stats import mean_ci
+
 UNIFORM_48 = float(np.log(48))
-
-
-def mean_ci(x):
-    """{mean, ci95, n} of x [M] (1.96 standard errors; frames of one drive are not independent)."""
-    x = np.asarray(x, np.float64)
-    x = x[np.isfinite(x)]
-    if len(x) == 0:
-        return {"mean": None, "ci95": None, "n": 0}
-    se = x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
-    return {"mean": float(x.mean()), "ci95": float(1.96 * se), "n": int(len(x))}
 
 
 def entropy(alpha):

@@ -85,6 +85,91 @@ def table(runs):
     return "\n".join([HEADER, *rows]) + "\n"
 
 
+PARTS = {
+    "held_out": "held-out validation frames",
+    "expert_drives": "the expert's closed-loop drives",
+    "own_drives": "the model's own closed-loop drives",
+}
+
+
+def _ci(entry, digits=2):
+    if not entry or entry.get("mean") is None:
+        return "-"
+    ci = entry.get("ci95")
+    return f"{entry['mean']:.{digits}f}" + (f" ± {ci:.{digits}f}" if ci is not None and ci == ci else "")
+
+
+def _pointing_cell(entry):
+    if not entry or not entry.get("frames"):
+        return "-"
+    where = entry.get("attention_where_constant_misses")
+    misses = f"; {_ci(where)} on its {entry['constant_misses']} misses" if where else ""
+    return (
+        f"{_ci(entry['attention'])} (chance {_rate(entry['chance'])}, box {entry['best_constant_box']} "
+        f"{_rate(entry['best_constant'])}{misses}; {entry['frames']} fr.)"
+    )
+
+
+def _head_rows(heads):
+    rows = []
+    for name in commands_lib.HEAD_NAMES:
+        e = heads[name]
+        if not e.get("frames"):
+            rows.append(f"| {name} | 0 | - | - | - | - | - | - | - |")
+            continue
+        rows.append(
+            f"| {name} | {e['frames']} | {_ci(e['entropy'])} | {e['input_dependence']:.2f} | "
+            f"{e['top_share']:.2f} (box {e['most_common_top_box']}) | "
+            f"{_ci(e['centroid_x'])}, {_ci(e['centroid_y'])} | {_ci(e['spread'], 3)} | "
+            f"{_pointing_cell(e.get('pointing_road_ahead'))} | {_pointing_cell(e.get('pointing_route_agent'))} |"
+        )
+    return rows
+
+
+def _claim_rows(claims):
+    a, b, c, d = (claims[k] for k in CLAIMS)
+    corr = b["centroid_x_vs_junction_x"]
+    r = "-" if corr["r"] is None else f"{corr['r']:.2f}"
+    return [
+        "| claim | measured | passes |",
+        "| --- | --- | --- |",
+        f"| (a) sides | left head's centroid x {_ci(a['left']['centroid_x'])} ({a['left']['frames']} fr.), "
+        f"right head's {_ci(a['right']['centroid_x'])} ({a['right']['frames']} fr.) | {a['passes']} |",
+        f"| (b) junctions | centroid x vs the junction's x: r = {r}, slope {b['slope_x']:.2f} "
+        f"({b['frames']} approach fr.) | {b['passes']} |",
+        f"| (c) search | road mass above chance: left {_ci(c['left']['road_mass_minus_chance'])}, right "
+        f"{_ci(c['right']['road_mass_minus_chance'])}; spread minus approach: left "
+        f"{_ci(c['left']['spread_minus_approach'], 3)}, right {_ci(c['right']['spread_minus_approach'], 3)} "
+        f"({c['frames']} fr.) | {c['passes']} |",
+        f"| (d) straight | right-sidewalk mass above chance {_ci(d['right_sidewalk_mass_minus_chance'])}, "
+        f"marking mass above chance {_ci(d['marking_mass_minus_chance'])} ({d['frames']} fr.) | {d['passes']} |",
+    ]
+
+
+def markdown(report):
+    """Lines of Markdown for one `attention_game.evaluate` report (faithfulness.md's attention section)."""
+    lines = [
+        "## What the attention shows",
+        "",
+        "Each head on the frames of its own command (docs/design.md, \"What the attention shows\"): entropy "
+        "(nats; uniform is 3.87), input dependence H(mean alpha) - mean H(alpha), the share of frames on "
+        "the most common top box, the centroid (x, y in frame widths and heights) and spread, and the "
+        "pointing game beside chance and the best constant box.",
+        "",
+    ]
+    header = (
+        "| head | frames | entropy | input dependence | top share | centroid x, y | spread | road ahead | "
+        "route agent |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    )
+    for part, title in PARTS.items():
+        if part not in report:
+            continue
+        lines += [f"### On {title} ({report[part]['frames']} frames)", "", header, *_head_rows(report[part]["heads"]), ""]
+        if "claims" in report[part]:
+            lines += ["The paper's claims:", "", *_claim_rows(report[part]["claims"]), ""]
+    return lines
+
+
 def main(argv):
     from absl import flags
 

@@ -17,18 +17,19 @@ from pathlib import Path
 import numpy as np
 
 from jaxdrive import data_sources, input_pipeline
-from jaxdrive.evaluation import faithfulness, faithfulness_report, pointing
+from jaxdrive.evaluation import attention_game, faithfulness, faithfulness_report, pointing
 
 CLOSED_LOOP_SOURCE = "closed-loop (the expert's drives; its steer is the label)"
 
 
 def evaluate_faithfulness(
     predictor, params, frames, expert_steer, commands, out_dir, seed=0, chunk=32, pointing_game=None,
-    source="validation",
+    source="validation", attention=None,
 ):  # fmt: skip
     """Runs everything on the frames and writes faithfulness.{json,md} and the PNGs; returns the JSON dict.
 
-    pointing_game: `pointing.pointing_game`'s result, written beside, if given.
+    pointing_game, attention: `pointing.pointing_game`'s and
+    `attention_game.evaluate`'s results, written beside, if given.
     source: where the frames come from, for the report's text.
     """
     start = time.perf_counter()
@@ -37,7 +38,7 @@ def evaluate_faithfulness(
     seconds = time.perf_counter() - start
     return faithfulness_report.write(
         out_dir, predictor.spec, frames, results, summary, mean_curves, commands, seconds, pointing_game,
-        source,
+        source, attention,
     )  # fmt: skip
 
 
@@ -58,14 +59,18 @@ def validation_frames(config, workdir, count):
 
 
 def evaluate_workdir(
-    config, predictor, params, workdir, frames=512, out_dir=None, seed=0, pointing_frames=None
-):
+    config, predictor, params, workdir, frames=512, out_dir=None, seed=0, pointing_frames=None,
+    own_drives=True,
+):  # fmt: skip
     """The report on `frames` validation frames, written to out_dir (default WORKDIR/eval/explanations).
 
     pointing_frames: frames of the expert's closed-loop drives (default
     pointing.FRAMES; 0 skips them) for the pointing game, and for the same
     causal and deletion analysis as the validation frames, written to
-    out_dir/closed_loop/.
+    out_dir/closed_loop/. The attention's measures and the paper's claims
+    (`attention_game`, the JSON's "attention" section) read the validation
+    frames, the expert's drives and, with own_drives, the model's own drives
+    of the same episodes.
     """
     pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
     drives = pointing.game_frames(pointing_frames, seed) if pointing_frames > 0 else None
@@ -74,8 +79,11 @@ def evaluate_workdir(
     if predictor.spec.variant == "no_attention":  # no boxes to remove: the baselines' pointing game only
         return {**faithfulness_report.write_pointing_only(out_dir, game), "out_dir": str(out_dir)}
     frames, steer, commands = validation_frames(config, workdir, frames)
+    attention = attention_game.evaluate(
+        predictor, params, (frames, commands), drives, own_drives and drives is not None, pointing_frames, seed
+    )
     report = evaluate_faithfulness(
-        predictor, params, frames, steer, commands, out_dir, seed=seed, pointing_game=game
+        predictor, params, frames, steer, commands, out_dir, seed=seed, pointing_game=game, attention=attention
     )
     if drives is not None:
         data, _ = drives
@@ -99,7 +107,7 @@ def main(argv):
         raise ValueError(f"--pointing_frames={f.pointing_frames}: expected 0 (skip) or more")
     config, predictor, params, step = restore.load_model(f.workdir, f.checkpoint)
     report = evaluate_workdir(
-        config, predictor, params, f.workdir, f.frames, f.out, f.seed, pointing_frames=f.pointing_frames
+        config, predictor, params, f.workdir, f.frames, f.out, f.seed, f.pointing_frames, f.own_drives
     )
     if predictor.spec.variant == "no_attention":
         print(f"step {step}: pointing game of the saliency baselines; wrote {report['out_dir']}")
@@ -121,4 +129,5 @@ if __name__ == "__main__":
         "pointing_frames", pointing.FRAMES, "Simulator frames of the pointing game (0 skips it)."
     )
     flags.DEFINE_string("out", None, "Output folder (default: WORKDIR/eval/explanations).")
+    flags.DEFINE_bool("own_drives", True, "Also measure the attention on the model's own closed-loop drives.")
     errors.run(main)

@@ -7,7 +7,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from jaxdrive import commands as commands_lib
-from jaxdrive.evaluation import explain, faithfulness
+from jaxdrive.evaluation import attention_table, explain, faithfulness
 
 ATTENDED_COLOUR, CAUSAL_COLOUR = (255, 220, 0), (255, 0, 255)
 
@@ -42,6 +42,8 @@ def markdown(report):
     ]
     if "pointing_game" in report:
         lines += pointing_markdown(report["pointing_game"])
+    if "attention" in report:
+        lines += attention_table.markdown(report["attention"])
     return "\n".join(lines)
 
 
@@ -260,11 +262,12 @@ def examples(frames, results, own_heads, boxes_image, image_hw, count=6):
 
 def write(
     out_dir, spec, frames, results, summary, mean_curves, commands, seconds, pointing_game=None,
-    source="validation",
+    source="validation", attention=None,
 ):  # fmt: skip
     """Writes faithfulness.json, faithfulness.md and the three PNGs into out_dir; returns the JSON dict.
 
-    pointing_game: `pointing.pointing_game`'s result, the JSON's "pointing_game" section, if given.
+    pointing_game: `pointing.pointing_game`'s result, the JSON's "pointing_game" section, if given;
+    attention: `attention_game.evaluate`'s, its "attention" section.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -289,6 +292,8 @@ def write(
     }
     if pointing_game is not None:
         report["pointing_game"] = pointing_game
+    if attention is not None:
+        report["attention"] = attention
     (out_dir / "faithfulness.json").write_text(json.dumps(report, indent=1))
     (out_dir / "faithfulness.md").write_text(markdown(report))
     plot_curves(out_dir / "deletion_insertion.png", mean_curves["own"], faithfulness.ORDERS)

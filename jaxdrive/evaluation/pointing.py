@@ -40,6 +40,7 @@ import numpy as np
 from jaxdrive import commands as commands_lib
 from jaxdrive.evaluation import explain, frame_stats, saliency, suites
 from jaxdrive.sim import env, expert, render
+from jaxdrive.sim import route as route_lib
 from jaxdrive.sim import scenarios as sim_scenarios
 from jaxdrive.sim import town as town_lib
 
@@ -87,6 +88,73 @@ def route_agent(state):
     return nearest[:v], nearest[v:]
 
 
+# The next junction (claims (b) and (c) of `attention_game`): the first intersection passage whose
+# end lies within JUNCTION_LOOKAHEAD m of the route ahead; its centre is the waypoint half the
+# passage's length before that end (route.build's arcs and straight passage).
+JUNCTION_LOOKAHEAD = 60
+PASSAGE_LENGTH = {
+    route_lib.LEFT: town_lib.LEFT_TURN_RADIUS * np.pi / 2,
+    route_lib.RIGHT: town_lib.RIGHT_TURN_RADIUS * np.pi / 2,
+    route_lib.STRAIGHT: 2 * town_lib.PASSAGE,
+}
+
+
+def next_junction(state):
+    """The next intersection passage on the route: (ahead bool, distance m, xy [2], kind code).
+
+    kind is the passage's command (3 left, 4 right, 5 straight); ahead is False
+    when no passage ends within JUNCTION_LOOKAHEAD m or its centre is behind the car.
+    """
+    route_xy, command, waypoints, _ = env.current_route(state)
+    k = jnp.arange(JUNCTION_LOOKAHEAD)
+    index = jnp.minimum(state.route_index + k, waypoints - 1)
+    turn = command[index] != route_lib.FOLLOW
+    start = jnp.argmax(turn)
+    after = (~turn) & (k > start)
+    end = jnp.argmax(after) - 1  # the passage's last waypoint
+    kind = command[index[jnp.maximum(end, 0)]]
+    length = jnp.select([kind == code for code in PASSAGE_LENGTH], list(PASSAGE_LENGTH.values()), 0.0)
+    middle = jnp.round(end - length / 2).astype(jnp.int32)
+    ahead = turn.any() & after.any() & (middle > 0)
+    centre = route_xy[index[jnp.clip(middle, 0, JUNCTION_LOOKAHEAD - 1)]]
+    return ahead, middle.astype(jnp.float32), centre, kind
+
+
+def project(state, xy):
+    """A ground point xy [2] (m) -> ((x, y) in the 88 x 200 frame, in [0, 1] when in view; in_view).
+
+    The camera's pinhole model, the inverse of `render.image_rays`: x to the
+    right and y down, in frame widths and heights.
+    """
+    cam = render.camera_pose(state.position, state.heading)
+    rel = xy - cam
+    c, s = jnp.cos(state.heading), jnp.sin(state.heading)
+    forward, left, up = rel[0] * c + rel[1] * s, -rel[0] * s + rel[1] * c, -render.CAMERA_UP
+    cp, sp = np.cos(render.PITCH), np.sin(render.PITCH)
+    depth = forward * cp - up * sp
+    safe = jnp.where(depth > 1e-3, depth, 1e-3)
+    u = render.IMAGE_W / 2 + render.FOCAL * (-left / safe)
+    v = render.IMAGE_H / 2 + render.FOCAL * ((-forward * sp - up * cp) / safe)
+    x = u / render.IMAGE_W
+    y = (v - render.CROP_TOP) / (render.CROP_BOTTOM - render.CROP_TOP)
+    in_view = (depth > 1e-3) & (x >= 0) & (x <= 1) & (y >= 0) & (y <= 1)
+    return jnp.stack([x, y]), in_view
+
+
+def junction_truth(state):
+    """The next junction of one state: junction_ahead, junction_distance (m along the route),
+    junction_xy (in the frame), junction_in_view, junction_kind."""
+    ahead, distance, xy, kind = next_junction(state)
+    frame_xy, in_view = project(state, xy)
+    return {
+        "junction_ahead": ahead,
+        "junction_distance": distance,
+        "junction_xy": frame_xy,
+        "junction_in_view": ahead & in_view,
+        "junction_kind": kind,
+    }
+
+
 def sample(state):
     """What the game reads of one state: frame, class map, the route agent's class map, command."""
     vehicle, pedestrian = route_agent(state)
@@ -105,14 +173,20 @@ def sample(state):
         "command": state.command,
         "expert_steer": expert.policy(state)[0],
         "done": state.done,
+        **junction_truth(state),
     }
 
 
-@functools.partial(jax.jit, static_argnames=("samples", "every"))
-def _drive(scenarios, keys, samples, every):
+def _expert(params, state):
+    del params
+    return expert.policy(state)
+
+
+@functools.partial(jax.jit, static_argnames=("policy", "samples", "every"))
+def _drive(policy, params, scenarios, keys, samples, every):
     def episode(key, scenario):
         def body(state, _):
-            state, _ = env.rollout(expert.policy, state, every)
+            state, _ = env.rollout(functools.partial(policy, params), state, every)
             return state, sample(state)
 
         return jax.lax.scan(body, env.reset(key, scenario), None, length=samples)[1]
@@ -129,17 +203,20 @@ def episodes(count):
     ]
 
 
-def expert_frames(ids, samples, every=EVERY, seed=0):
-    """The expert's drives of episodes ids, `samples` frames each, with their class maps.
+def drive_frames(ids, samples, every=EVERY, seed=0, policy=None, params=None):
+    """Drives of episodes ids, `samples` frames each, with their ground truth.
 
-    Returns a dict of NumPy arrays: frame uint8 [N, 88, 200, 3]; classes and
-    agent_classes uint8 [N, 88, 200] (render.CLASSES; agent_classes with the
-    route agent as the only road user); command int32 [N]; expert_steer float32 [N]
-    (the expert's steer in that state, the label). Frames of finished episodes are dropped.
+    policy(params, state) -> (steer, target speed) drives (None: the expert;
+    `attention_game.model_policy` lets the model drive). Returns a dict of
+    NumPy arrays: frame uint8 [N, 88, 200, 3]; classes and agent_classes
+    uint8 [N, 88, 200] (render.CLASSES; agent_classes with the route agent as
+    the only road user); command int32 [N]; expert_steer float32 [N] (the
+    expert's steer in that state, the label); and `junction_truth`'s keys.
+    Frames of finished episodes are dropped.
     """
     scenarios = jax.tree.map(jnp.asarray, sim_scenarios.stack([suites.episode_scenario(e) for e in ids]))
     keys = jax.random.split(jax.random.key(seed), len(ids))
-    out = jax.device_get(_drive(scenarios, keys, samples, every))
+    out = jax.device_get(_drive(policy or _expert, params, scenarios, keys, samples, every))
     out = {k: np.asarray(v).reshape(-1, *np.shape(v)[2:]) for k, v in out.items()}
     keep = ~out.pop("done")
     return {k: v[keep] for k, v in out.items()}
@@ -227,10 +304,10 @@ def summarise(scores, hits, valid, commands, seed=0):
     return out
 
 
-def game_frames(num_frames=FRAMES, seed=0):
-    """About num_frames frames of the expert's closed-loop drives (`expert_frames`), with their episodes."""
+def game_frames(num_frames=FRAMES, seed=0, policy=None, params=None):
+    """About num_frames frames of closed-loop drives (`drive_frames`; the expert's by default), with their episodes."""
     ids = episodes(min(num_frames, 2 * len(suites.WEATHERS)))
-    data = expert_frames(ids, math.ceil(num_frames / len(ids)), seed=seed)
+    data = drive_frames(ids, math.ceil(num_frames / len(ids)), seed=seed, policy=policy, params=params)
     return {k: v[:num_frames] for k, v in data.items()}, ids
 
 
