@@ -2,8 +2,8 @@
 
 import jax.numpy as jnp
 
-from jaxdrive import errors
 from jaxdrive import commands as commands_lib
+from jaxdrive import errors
 
 BATCH_KEYS = ("frames", "steer", "command")  # what the device needs of a batch
 
@@ -92,7 +92,11 @@ def check_attention_loss(config):
         )
     if ceiling and ceiling < floor:
         raise errors.ConfigError(
-            f"config.attention_loss.entropy_ceiling={ceiling}: expected 0 (none) or at least entropy_floor={floor}"
+            f"config.attention_loss.entropy_ceiling={ceiling}: expected 0 (none) or at least "
+            f"entropy_floor={floor}"
         )
-    if (cfg.get("balance_weight", 0.0) or cfg.get("entropy_weight", 0.0)) and config.model.variant == "no_attention":
-        raise errors.ConfigError("config.attention_loss: the 'no_attention' variant has no attention to shape")
+    shaped = cfg.get("balance_weight", 0.0) or cfg.get("entropy_weight", 0.0)
+    if shaped and config.model.variant == "no_attention":
+        raise errors.ConfigError(
+            "config.attention_loss: the 'no_attention' variant has no attention to shape; expected 0 weights"
+        )

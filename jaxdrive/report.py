@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 from jaxdrive import configs, metrics_writer  # noqa: E402
 from jaxdrive import workdir as workdir_lib  # noqa: E402
 from jaxdrive.errors import ConfigError  # noqa: E402
-from jaxdrive.evaluation import metrics, stats, suites  # noqa: E402
+from jaxdrive.evaluation import attention_table, metrics, stats, suites  # noqa: E402
 from jaxdrive.evaluation import paper_results as paper  # noqa: E402
 
 SEED_SUFFIX = re.compile(r"_s(\d+)$")
@@ -421,6 +421,31 @@ def _faithfulness_lines(runs, suite):
     ]
 
 
+def _attention_measure_lines(runs, suite):
+    """One row per attention run: what its attention shows (faithfulness.json's "attention" section)."""
+    rows = []
+    for run in runs:
+        path = run.eval_file(suite, f"{workdir_lib.EXPLANATIONS}/faithfulness.json")
+        attention = json.loads(path.read_text()).get("attention") if path is not None else None
+        if attention is not None:
+            rows.append("| " + " | ".join([run.name, *attention_table.summary_cells(attention)]) + " |")
+    if not rows:
+        return []
+    header = ["run", *attention_table.SUMMARY_HEADER]
+    return [
+        "## What the attention shows",
+        "",
+        "Per head, on the frames of its own command (docs/design.md, \"What the attention shows\"): "
+        "entropy, input dependence and top share on validation frames; the pointing game on the "
+        "expert's drives; the paper's claims (a)-(d) that pass on the model's own drives.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + " --- |" * len(header),
+        *rows,
+        "",
+    ]
+
+
 def write_report(sweep, root="workdirs/sweeps", suite="corl2017", seed=0):
     """Writes ROOT/<sweep>/report/report.md (and results.json and pictures); returns its path.
 
@@ -458,6 +483,7 @@ def write_report(sweep, root="workdirs/sweeps", suite="corl2017", seed=0):
     (out / "results.json").write_text(json.dumps(payload, indent=1))
 
     lines += _faithfulness_lines(runs, suite)
+    lines += _attention_measure_lines(runs, suite)
     _curves(runs, out / "curves.png", suite)
     lines += ["## Training curves", "", "![curves](curves.png)", ""]
     lines += _attention_lines(runs, suite, out)

@@ -68,7 +68,8 @@ def train_step(config, state, batch, key):
     metrics = {"loss": loss, "grad_norm": grad_norm, "finite": finite, "mae": mae}
     if outputs["attention_all"] is not None:  # how sharp, and how input-dependent, the attention is
         metrics["attention_entropy"] = jnp.mean(losses.entropy(outputs["attention_all"]))
-        metrics["attention_balance"] = losses.attention_balance(outputs["attention_all"]) / commands_lib.NUM_HEADS
+        balance = losses.attention_balance(outputs["attention_all"])
+        metrics["attention_balance"] = balance / commands_lib.NUM_HEADS
     metrics.update({f"loss_{k}": v for k, v in terms.items()})
     return new, metrics
 

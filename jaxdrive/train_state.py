@@ -68,9 +68,13 @@ def create_optimizer(config, total_steps=1):
     if scale == 1.0:
         return optax.adam(lr)
     scaled = (lambda step: lr(step) * scale) if callable(lr) else lr * scale
-    labels = lambda params: {k: jax.tree.map(lambda _: "attention" if k == "attention" else "rest", v)
-                             for k, v in params.items()}  # fmt: skip
-    return optax.multi_transform({"attention": optax.adam(scaled), "rest": optax.adam(lr)}, labels)
+    return optax.multi_transform({"attention": optax.adam(scaled), "rest": optax.adam(lr)}, _attention_labels)
+
+
+def _attention_labels(params):
+    """'attention' for every leaf of the attention's logit layer, 'rest' for the others."""
+    return {k: jax.tree.map(lambda _, label=("attention" if k == "attention" else "rest"): label, v)
+            for k, v in params.items()}  # fmt: skip
 
 
 def check_attention_lr_scale(config):

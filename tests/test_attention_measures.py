@@ -237,4 +237,6 @@ def test_the_lever_table_reads_a_runs_measures_and_training(tmp_path):
     assert attention_table.training(tmp_path) == (1280, 10.0)
     text = attention_table.table([("uniform", str(tmp_path), "uniform attention")])
     row = text.splitlines()[-1]
-    assert row.startswith("| uniform | uniform attention | 1k | 0 min | 3.87 / 3.87 / 3.87 / 3.87 | 0.00 / 0.00")
+    assert row.startswith(
+        "| uniform | uniform attention | 1k | 0 min | 3.87 / 3.87 / 3.87 / 3.87 | 0.00 / 0.00"
+    )

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from experiments import default
+from jaxdrive import models
 from jaxdrive.evaluation import explain
 from jaxdrive.models import roi
 
@@ -45,3 +47,17 @@ def test_unreadable_image_is_a_clear_error(tmp_path):
     bad.write_bytes(b"not a png")
     with pytest.raises(ValueError, match="frame.png: not a readable image"):
         explain.load_image_as_frame(bad)
+
+
+def test_episode_gif_is_wide_enough_to_read_the_boxes(tmp_path):
+    from PIL import Image
+
+    spec = models.spec_from_config(default.get_config().model, measure_conv=False)
+    frames = np.zeros((3, 88, 200, 3), np.uint8)
+    alpha = np.full((3, spec.num_regions), 1.0 / spec.num_regions)
+    alpha[:, 5] = 1.0
+    path = explain.episode_gif(
+        tmp_path / "drive.gif", frames, alpha, [2, 3, 4], [0.0, 0.1, -0.1], spec.boxes_image, spec.image_hw
+    )
+    with Image.open(path) as gif:
+        assert gif.size == (400, 176) and gif.n_frames == 3

@@ -112,7 +112,7 @@ def test_route_agent_is_the_vehicle_ahead():
     vehicle, pedestrian = jax.jit(pointing.route_agent)(state)
     assert np.asarray(vehicle).tolist() == [True] + [False] * (len(vehicle) - 1)
     assert not np.asarray(pedestrian).any()
-    sample = jax.jit(pointing._sample)(state)
+    sample = jax.jit(pointing.sample)(state)
     masks = pointing.targets(np.asarray(sample["classes"])[None], np.asarray(sample["agent_classes"])[None])
     assert np.array_equal(masks["route_agent"][0], np.asarray(sample["classes"]) == render.CLASS_VEHICLE)
     # 40 m ahead the vehicle is past the route stretch searched.

@@ -86,8 +86,14 @@ def claims(alpha_all, data, spec):
     sides = {}
     for name, h in (("left", left), ("right", right)):
         frames = head == h
-        c, _ = am.centroid_and_spread(alpha_all[frames, h], centres) if frames.any() else (np.zeros((0, 2)), 0)
-        sides[name] = {"frames": int(frames.sum()), "centroid_x": am.mean_ci(c[:, 0]), "centroid_y": am.mean_ci(c[:, 1])}
+        c, _ = (
+            am.centroid_and_spread(alpha_all[frames, h], centres) if frames.any() else (np.zeros((0, 2)), 0)
+        )
+        sides[name] = {
+            "frames": int(frames.sum()),
+            "centroid_x": am.mean_ci(c[:, 0]),
+            "centroid_y": am.mean_ci(c[:, 1]),
+        }
     lx, rx = sides["left"]["centroid_x"], sides["right"]["centroid_x"]
     passes_a = bool(
         min(sides["left"]["frames"], sides["right"]["frames"]) >= SIDES_MIN_FRAMES
@@ -99,9 +105,13 @@ def claims(alpha_all, data, spec):
     out["a_sides"] = {**sides, "right_minus_left_y": right_lower, "passes": passes_a}
 
     distance = data["junction_distance"]
-    approach = (head > 0) & data["junction_in_view"] & (distance >= APPROACH_M[0]) & (distance <= APPROACH_M[1])
+    approach = (
+        (head > 0) & data["junction_in_view"] & (distance >= APPROACH_M[0]) & (distance <= APPROACH_M[1])
+    )
     rows = np.flatnonzero(approach)
-    c, _ = am.centroid_and_spread(alpha_all[rows, head[rows]], centres) if len(rows) else (np.zeros((0, 2)), 0)
+    c, _ = (
+        am.centroid_and_spread(alpha_all[rows, head[rows]], centres) if len(rows) else (np.zeros((0, 2)), 0)
+    )
     corr_x = am.correlation(c[:, 0], data["junction_xy"][rows, 0])
     corr_y = am.correlation(c[:, 1], data["junction_xy"][rows, 1])
     slope = am.slope(c[:, 0], data["junction_xy"][rows, 0])
@@ -119,13 +129,17 @@ def claims(alpha_all, data, spec):
     search_out, passes_c = {"frames": int(search.sum())}, bool(search.sum() >= SIDES_MIN_FRAMES)
     for name, h in (("left", left), ("right", right)):
         on_road = _above_chance(alpha_all[search, h], road_boxes[search])
-        _, spread_search = am.centroid_and_spread(alpha_all[search, h], centres) if search.any() else (0, np.zeros(0))
+        _, spread_search = (
+            am.centroid_and_spread(alpha_all[search, h], centres) if search.any() else (0, np.zeros(0))
+        )
         own = approach & (head == h)
         _, spread_own = am.centroid_and_spread(alpha_all[own, h], centres) if own.any() else (0, np.zeros(0))
         wider = None
         if len(spread_search) > 1 and len(spread_own) > 1:
             diff = spread_search.mean() - spread_own.mean()
-            se = np.sqrt(spread_search.var(ddof=1) / len(spread_search) + spread_own.var(ddof=1) / len(spread_own))
+            se = np.sqrt(
+                spread_search.var(ddof=1) / len(spread_search) + spread_own.var(ddof=1) / len(spread_own)
+            )
             wider = {"mean": float(diff), "ci95": float(1.96 * se), "n": int(len(spread_own))}
         search_out[name] = {"road_mass_minus_chance": on_road, "spread_minus_approach": wider}
         passes_c &= _passes_above(on_road) and _passes_above(wider)
@@ -177,7 +191,10 @@ def held_out_report(alpha_all, commands, spec):
     head = np.asarray([commands_lib.COMMAND_TO_HEAD[int(c)] for c in commands])
     return {
         "frames": int(len(head)),
-        "heads": {n: am.head_summary(alpha_all[head == h, h], centres) for h, n in enumerate(commands_lib.HEAD_NAMES)},
+        "heads": {
+            n: am.head_summary(alpha_all[head == h, h], centres)
+            for h, n in enumerate(commands_lib.HEAD_NAMES)
+        },
     }
 
 
@@ -185,14 +202,18 @@ def attention_all(predictor, params, frames, chunk=64):
     """Every head's attention [N, heads, R] on uint8 frames [N, 88, 200, 3]."""
 
     def run(p, f):
-        return predictor.predict(p, f, jnp.full(f.shape[:1], commands_lib.HEAD_TO_COMMAND[0]))["attention_all"]
+        return predictor.predict(p, f, jnp.full(f.shape[:1], commands_lib.HEAD_TO_COMMAND[0]))[
+            "attention_all"
+        ]
 
     run = jax.jit(run)
     out = [np.asarray(run(params, frames[i : i + chunk])) for i in range(0, len(frames), chunk)]
     return np.concatenate(out) if out else np.zeros((0, commands_lib.NUM_HEADS, predictor.spec.num_regions))
 
 
-def evaluate(predictor, params, held_out=None, expert_drives=None, own_drives=True, frames=pointing.FRAMES, seed=0):
+def evaluate(
+    predictor, params, held_out=None, expert_drives=None, own_drives=True, frames=pointing.FRAMES, seed=0
+):
     """The attention's measures, per head: a JSON dict with held_out, expert_drives and own_drives.
 
     held_out: (frames, commands) of validation frames, or None; expert_drives:

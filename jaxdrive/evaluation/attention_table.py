@@ -7,7 +7,8 @@ Each argument is NAME=WORKDIR:DESCRIPTION. Per head (follow, left, right,
 straight, on the frames of its own command): entropy, input dependence and
 top share on held-out frames; the pointing game on the expert's drives (the
 follow head's road ahead beside the best constant box, and the route agent
-over all heads' frames); the claims that pass.
+over all heads' frames); the claims that pass on the model's own drives (the
+expert's where there are none).
 """
 
 import json
@@ -43,22 +44,17 @@ def _rate(entry):
     return "-" if not entry or entry.get("mean") is None else f"{entry['mean']:.2f}"
 
 
-def row(name, description, report, images, seconds):
-    """One markdown row of the table for a run's attention.json dict."""
+def summary_cells(report):
+    """The measures of one `attention_game.evaluate` report, as table cells (see SUMMARY_HEADER)."""
     held = report["held_out"]["heads"]
-    drives = report["expert_drives"]
-    follow = drives["heads"]["follow"]["pointing_road_ahead"]
-    agent = [drives["heads"][h]["pointing_route_agent"] for h in commands_lib.HEAD_NAMES]
+    drives = report.get("own_drives") or report["expert_drives"]
+    follow = report["expert_drives"]["heads"]["follow"]["pointing_road_ahead"]
+    agent = [report["expert_drives"]["heads"][h]["pointing_route_agent"] for h in commands_lib.HEAD_NAMES]
     hit = sum(a["attention"]["mean"] * a["frames"] for a in agent if a.get("frames"))
     chance = sum(a["chance"]["mean"] * a["frames"] for a in agent if a.get("frames"))
     frames = sum(a["frames"] for a in agent if a.get("frames"))
-    claims = drives["claims"]
-    passed = "".join(c[0] for c in CLAIMS if claims[c]["passes"]) or "none"
-    cells = [
-        name,
-        description,
-        f"{images / 1000:.0f}k",
-        f"{seconds / 60:.0f} min",
+    passed = "".join(c[0] for c in CLAIMS if drives["claims"][c]["passes"]) or "none"
+    return [
         _per_head(held, "entropy"),
         _per_head(held, "input_dependence"),
         _per_head(held, "top_share"),
@@ -66,14 +62,26 @@ def row(name, description, report, images, seconds):
         f"{hit / frames:.2f} ({chance / frames:.2f}, {frames} fr.)" if frames else "-",
         passed,
     ]
+
+
+SUMMARY_HEADER = [
+    "entropy, nats (F / L / R / S)",
+    "input dependence",
+    "top share",
+    "road ahead, follow (best constant box)",
+    "route agent (chance)",
+    "claims passed",
+]
+
+
+def row(name, description, report, images, seconds):
+    """One markdown row of the table for a run's attention.json dict."""
+    cells = [name, description, f"{images / 1000:.0f}k", f"{seconds / 60:.0f} min", *summary_cells(report)]
     return "| " + " | ".join(cells) + " |"
 
 
-HEADER = (
-    "| run | lever | images seen | train wall | entropy, nats (F / L / R / S) | input dependence | "
-    "top share | road ahead, follow (best constant box) | route agent (chance) | claims passed |\n"
-    "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
-)
+_COLUMNS = ["run", "lever", "images seen", "train wall", *SUMMARY_HEADER]
+HEADER = "| " + " | ".join(_COLUMNS) + " |\n|" + " --- |" * len(_COLUMNS)
 
 
 def table(runs):
@@ -121,7 +129,8 @@ def _head_rows(heads):
             f"| {name} | {e['frames']} | {_ci(e['entropy'])} | {e['input_dependence']:.2f} | "
             f"{e['top_share']:.2f} (box {e['most_common_top_box']}) | "
             f"{_ci(e['centroid_x'])}, {_ci(e['centroid_y'])} | {_ci(e['spread'], 3)} | "
-            f"{_pointing_cell(e.get('pointing_road_ahead'))} | {_pointing_cell(e.get('pointing_route_agent'))} |"
+            f"{_pointing_cell(e.get('pointing_road_ahead'))} | "
+            f"{_pointing_cell(e.get('pointing_route_agent'))} |"
         )
     return rows
 
@@ -142,7 +151,8 @@ def _claim_rows(claims):
         f"{_ci(c['left']['spread_minus_approach'], 3)}, right {_ci(c['right']['spread_minus_approach'], 3)} "
         f"({c['frames']} fr.) | {c['passes']} |",
         f"| (d) straight | right-sidewalk mass above chance {_ci(d['right_sidewalk_mass_minus_chance'])}, "
-        f"marking mass above chance {_ci(d['marking_mass_minus_chance'])} ({d['frames']} fr.) | {d['passes']} |",
+        f"marking mass above chance {_ci(d['marking_mass_minus_chance'])} ({d['frames']} fr.) | "
+        f"{d['passes']} |",
     ]
 
 
@@ -151,7 +161,7 @@ def markdown(report):
     lines = [
         "## What the attention shows",
         "",
-        "Each head on the frames of its own command (docs/design.md, \"What the attention shows\"): entropy "
+        'Each head on the frames of its own command (docs/design.md, "What the attention shows"): entropy '
         "(nats; uniform is 3.87), input dependence H(mean alpha) - mean H(alpha), the share of frames on "
         "the most common top box, the centroid (x, y in frame widths and heights) and spread, and the "
         "pointing game beside chance and the best constant box.",
@@ -164,7 +174,13 @@ def markdown(report):
     for part, title in PARTS.items():
         if part not in report:
             continue
-        lines += [f"### On {title} ({report[part]['frames']} frames)", "", header, *_head_rows(report[part]["heads"]), ""]
+        lines += [
+            f"### On {title} ({report[part]['frames']} frames)",
+            "",
+            header,
+            *_head_rows(report[part]["heads"]),
+            "",
+        ]
         if "claims" in report[part]:
             lines += ["The paper's claims:", "", *_claim_rows(report[part]["claims"]), ""]
     return lines

@@ -89,21 +89,27 @@ def write_explanations(predictor, params, frames, out_dir, name="figure5"):
     return out_dir / f"{name}.png"
 
 
-def episode_gif(path, frames, attention, commands, steers, boxes_image, image_hw, scale=0.5, fps=10):
-    """An animated GIF of a drive: the selected head's attention, command and steer on each frame.
+GIF_WIDTH = 400  # px: wide enough to read the boxes
 
-    frames uint8 [T, h, w, 3]; attention [T, R]; commands [T] codes; steers [T].
+
+def episode_gif(path, frames, attention, commands, steers, boxes_image, image_hw, width=GIF_WIDTH, fps=10):
+    """An animated GIF of a drive: the selected head's attention, its top box, command and steer per frame.
+
+    frames uint8 [T, h, w, 3]; attention [T, R]; commands [T] codes; steers
+    [T]. Each picture is `width` px wide, the top box outlined in the head's colour.
     """
     heads = np.asarray([commands_lib.COMMAND_TO_HEAD.get(int(c), 0) for c in commands])
     maps = attention_map(attention, boxes_image, image_hw)
-    size = (int(image_hw[1] * scale), int(image_hw[0] * scale))
+    size = (int(width), int(round(width * image_hw[0] / image_hw[1])))
+    to_gif = np.asarray([size[0] / image_hw[1], size[1] / image_hw[0]] * 2)
+    top = np.asarray(boxes_image, np.float64)[np.argmax(np.asarray(attention), -1)] * to_gif
     pictures = []
     for t in range(len(frames)):
         colour = commands_lib.HEAD_COLOURS[heads[t]]
         img = Image.fromarray(overlay(frames[t], maps[t], colour)).resize(size, Image.BILINEAR)
-        ImageDraw.Draw(img).text(
-            (4, 3), f"{commands_lib.HEAD_NAMES[heads[t]]}  steer {float(steers[t]):+.2f}", fill="white"
-        )
+        draw = ImageDraw.Draw(img)
+        draw.rectangle([float(v) for v in top[t]], outline=colour, width=2)
+        draw.text((4, 3), f"{commands_lib.HEAD_NAMES[heads[t]]}  steer {float(steers[t]):+.2f}", fill="white")
         pictures.append(img)
     pictures[0].save(path, save_all=True, append_images=pictures[1:], duration=int(1000 / fps), loop=0)
     return path

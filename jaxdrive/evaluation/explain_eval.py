@@ -80,10 +80,12 @@ def evaluate_workdir(
         return {**faithfulness_report.write_pointing_only(out_dir, game), "out_dir": str(out_dir)}
     frames, steer, commands = validation_frames(config, workdir, frames)
     attention = attention_game.evaluate(
-        predictor, params, (frames, commands), drives, own_drives and drives is not None, pointing_frames, seed
+        predictor, params, (frames, commands), drives, own_drives and drives is not None,
+        pointing_frames, seed,
     )
     report = evaluate_faithfulness(
-        predictor, params, frames, steer, commands, out_dir, seed=seed, pointing_game=game, attention=attention
+        predictor, params, frames, steer, commands, out_dir, seed=seed, pointing_game=game,
+        attention=attention,
     )
     if drives is not None:
         data, _ = drives

@@ -305,7 +305,7 @@ def summarise(scores, hits, valid, commands, seed=0):
 
 
 def game_frames(num_frames=FRAMES, seed=0, policy=None, params=None):
-    """About num_frames frames of closed-loop drives (`drive_frames`; the expert's by default), with their episodes."""
+    """About num_frames frames of drives (`drive_frames`; the expert's by default) and their episodes."""
     ids = episodes(min(num_frames, 2 * len(suites.WEATHERS)))
     data = drive_frames(ids, math.ceil(num_frames / len(ids)), seed=seed, policy=policy, params=params)
     return {k: v[:num_frames] for k, v in data.items()}, ids
