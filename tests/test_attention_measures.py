@@ -232,11 +232,14 @@ def test_the_lever_table_reads_a_runs_measures_and_training(tmp_path):
     }
     (tmp_path / "eval").mkdir()
     (tmp_path / "eval" / "attention.json").write_text(json.dumps(report))
-    lines = [{"kind": "train", "step": 10 * k, "steps_per_s": 2.0, "images_per_s": 128.0} for k in (1, 2)]
+    lines = [
+        {"kind": "train", "step": 10 * k, "loss": 0.01 * k, "steps_per_s": 2.0, "images_per_s": 128.0}
+        for k in (1, 2)
+    ]
     (tmp_path / "metrics.jsonl").write_text("\n".join(json.dumps(x) for x in lines))
-    assert attention_table.training(tmp_path) == (1280, 10.0)
+    assert attention_table.training(tmp_path) == pytest.approx((1280, 10.0, 0.015))
     text = attention_table.table([("uniform", str(tmp_path), "uniform attention")])
     row = text.splitlines()[-1]
     assert row.startswith(
-        "| uniform | uniform attention | 1k | 0 min | 3.87 / 3.87 / 3.87 / 3.87 | 0.00 / 0.00"
+        "| uniform | uniform attention | 1k | 0 min | 0.0150 | 3.87 / 3.87 / 3.87 / 3.87 | 0.00 / 0.00"
     )

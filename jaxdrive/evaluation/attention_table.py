@@ -14,24 +14,26 @@ expert's where there are none).
 import json
 from pathlib import Path
 
+import numpy as np
+
 from jaxdrive import commands as commands_lib
 
 CLAIMS = ("a_sides", "b_junctions", "c_search", "d_straight")
 
 
 def training(workdir):
-    """(images seen, training wall seconds) from a run's metrics.jsonl train records."""
-    steps, seconds, batch = 0, 0.0, None
-    last = 0
+    """(images seen, training wall seconds, mean steering loss of the last 5 logs) from metrics.jsonl."""
+    images, seconds, last, losses = 0, 0.0, 0, []
     for line in (Path(workdir) / "metrics.jsonl").read_text().splitlines():
         record = json.loads(line)
         if record.get("kind") != "train":
             continue
-        step = record["step"]
-        seconds += (step - last) / max(record["steps_per_s"], 1e-9)
-        batch = record["images_per_s"] / max(record["steps_per_s"], 1e-9)
-        steps, last = step, step
-    return int(round(steps * (batch or 0))), seconds
+        rate = max(record["steps_per_s"], 1e-9)
+        seconds += (record["step"] - last) / rate
+        images += (record["step"] - last) * record["images_per_s"] / rate
+        last = record["step"]
+        losses.append(record["loss"])
+    return int(round(images)), seconds, float(np.mean(losses[-5:])) if losses else float("nan")
 
 
 def _per_head(heads, key, digits=2):
@@ -74,13 +76,14 @@ SUMMARY_HEADER = [
 ]
 
 
-def row(name, description, report, images, seconds):
+def row(name, description, report, images, seconds, loss):
     """One markdown row of the table for a run's attention.json dict."""
-    cells = [name, description, f"{images / 1000:.0f}k", f"{seconds / 60:.0f} min", *summary_cells(report)]
+    cells = [name, description, f"{images / 1000:.0f}k", f"{seconds / 60:.0f} min", f"{loss:.4f}"]
+    cells += summary_cells(report)
     return "| " + " | ".join(cells) + " |"
 
 
-_COLUMNS = ["run", "lever", "images seen", "train wall", *SUMMARY_HEADER]
+_COLUMNS = ["run", "lever", "images seen", "train wall", "steer loss (last 50 steps)", *SUMMARY_HEADER]
 HEADER = "| " + " | ".join(_COLUMNS) + " |\n|" + " --- |" * len(_COLUMNS)
 
 
