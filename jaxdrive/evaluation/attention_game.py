@@ -71,6 +71,16 @@ def _passes_above(entry, line=0.0):
     return entry["mean"] - entry["ci95"] > line
 
 
+LEFT, RIGHT, STRAIGHT = (commands_lib.HEAD_NAMES.index(n) for n in ("left", "right", "straight"))
+
+
+def _centroids(alpha, centres):
+    """(centroid [N, 2], spread [N]) of alpha [N, R]; empty arrays for no frames."""
+    if len(alpha) == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    return am.centroid_and_spread(alpha, centres)
+
+
 def claims(alpha_all, data, spec):
     """Claims (a)-(d) on drive frames: {claim: {measures..., "passes": bool}}.
 
@@ -78,86 +88,88 @@ def claims(alpha_all, data, spec):
     """
     centres = am.box_centres(spec.boxes_image, spec.image_hw)
     head = np.asarray([commands_lib.COMMAND_TO_HEAD[int(c)] for c in data["command"]])
-    left, right, straight = (commands_lib.HEAD_NAMES.index(n) for n in ("left", "right", "straight"))
-    cover = pointing.frame_boxes(spec)
-    classes = data["classes"]
-    out = {}
-
-    sides = {}
-    for name, h in (("left", left), ("right", right)):
-        frames = head == h
-        c, _ = (
-            am.centroid_and_spread(alpha_all[frames, h], centres) if frames.any() else (np.zeros((0, 2)), 0)
-        )
-        sides[name] = {
-            "frames": int(frames.sum()),
-            "centroid_x": am.mean_ci(c[:, 0]),
-            "centroid_y": am.mean_ci(c[:, 1]),
-        }
-    lx, rx = sides["left"]["centroid_x"], sides["right"]["centroid_x"]
-    passes_a = bool(
-        min(sides["left"]["frames"], sides["right"]["frames"]) >= SIDES_MIN_FRAMES
-        and lx["mean"] + lx["ci95"] < 0.5 < rx["mean"] - rx["ci95"]
-    )
-    right_lower = None
-    if sides["left"]["frames"] and sides["right"]["frames"]:
-        right_lower = sides["right"]["centroid_y"]["mean"] - sides["left"]["centroid_y"]["mean"]
-    out["a_sides"] = {**sides, "right_minus_left_y": right_lower, "passes": passes_a}
-
     distance = data["junction_distance"]
-    approach = (
-        (head > 0) & data["junction_in_view"] & (distance >= APPROACH_M[0]) & (distance <= APPROACH_M[1])
-    )
+    near = (distance >= APPROACH_M[0]) & (distance <= APPROACH_M[1])
+    approach = (head > 0) & data["junction_in_view"] & near
+    cover = pointing.frame_boxes(spec)
+    return {
+        "a_sides": _sides(alpha_all, head, centres),
+        "b_junctions": _junctions(alpha_all, head, centres, approach, data["junction_xy"]),
+        "c_search": _search(alpha_all, head, centres, approach, data, cover),
+        "d_straight": _straight(alpha_all, head, centres, data["classes"], cover),
+    }
+
+
+def _sides(alpha_all, head, centres):
+    """(a): the left head's centroid x on left-command frames below 0.5, the right head's above."""
+    sides = {}
+    for name, h in (("left", LEFT), ("right", RIGHT)):
+        c, _ = _centroids(alpha_all[head == h, h], centres)
+        sides[name] = {"frames": len(c), "centroid_x": am.mean_ci(c[:, 0]), "centroid_y": am.mean_ci(c[:, 1])}
+    left, right = sides["left"], sides["right"]
+    enough = min(left["frames"], right["frames"]) >= SIDES_MIN_FRAMES
+    lx, rx = left["centroid_x"], right["centroid_x"]
+    passes = bool(enough and lx["mean"] + lx["ci95"] < 0.5 < rx["mean"] - rx["ci95"])
+    lower = None
+    if left["frames"] and right["frames"]:
+        lower = right["centroid_y"]["mean"] - left["centroid_y"]["mean"]
+    return {**sides, "right_minus_left_y": lower, "passes": passes}
+
+
+def _junctions(alpha_all, head, centres, approach, junction_xy):
+    """(b): on approach frames the command head's centroid x follows the junction's projected x."""
     rows = np.flatnonzero(approach)
-    c, _ = (
-        am.centroid_and_spread(alpha_all[rows, head[rows]], centres) if len(rows) else (np.zeros((0, 2)), 0)
-    )
-    corr_x = am.correlation(c[:, 0], data["junction_xy"][rows, 0])
-    corr_y = am.correlation(c[:, 1], data["junction_xy"][rows, 1])
-    slope = am.slope(c[:, 0], data["junction_xy"][rows, 0])
-    out["b_junctions"] = {
+    c, _ = _centroids(alpha_all[rows, head[rows]], centres)
+    corr_x = am.correlation(c[:, 0], junction_xy[rows, 0])
+    slope = am.slope(c[:, 0], junction_xy[rows, 0])
+    return {
         "frames": int(len(rows)),
         "centroid_x_vs_junction_x": corr_x,
         "slope_x": slope,
-        "centroid_y_vs_junction_y": corr_y,
+        "centroid_y_vs_junction_y": am.correlation(c[:, 1], junction_xy[rows, 1]),
         "passes": bool(corr_x["r"] is not None and corr_x["r"] >= JUNCTION_R and slope >= JUNCTION_SLOPE),
     }
 
+
+def _difference(a, b):
+    """mean(a) - mean(b) of two independent samples, with 1.96 standard errors (None below 2 each)."""
+    if len(a) < 2 or len(b) < 2:
+        return None
+    se = np.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b))
+    return {"mean": float(a.mean() - b.mean()), "ci95": float(1.96 * se), "n": int(len(b))}
+
+
+def _search(alpha_all, head, centres, approach, data, cover):
+    """(c): with no junction ahead, the turn heads keep to the road and spread wider than on approach."""
+    classes = data["classes"]
     road = (classes == render.CLASS_ROAD) | (classes == render.CLASS_LANE_MARKING)
     road_boxes = _box_share(cover, road) >= ROAD_BOX_SHARE
     search = (head == 0) & ~data["junction_ahead"]
-    search_out, passes_c = {"frames": int(search.sum())}, bool(search.sum() >= SIDES_MIN_FRAMES)
-    for name, h in (("left", left), ("right", right)):
+    out, passes = {"frames": int(search.sum())}, bool(search.sum() >= SIDES_MIN_FRAMES)
+    for name, h in (("left", LEFT), ("right", RIGHT)):
         on_road = _above_chance(alpha_all[search, h], road_boxes[search])
-        _, spread_search = (
-            am.centroid_and_spread(alpha_all[search, h], centres) if search.any() else (0, np.zeros(0))
-        )
-        own = approach & (head == h)
-        _, spread_own = am.centroid_and_spread(alpha_all[own, h], centres) if own.any() else (0, np.zeros(0))
-        wider = None
-        if len(spread_search) > 1 and len(spread_own) > 1:
-            diff = spread_search.mean() - spread_own.mean()
-            se = np.sqrt(
-                spread_search.var(ddof=1) / len(spread_search) + spread_own.var(ddof=1) / len(spread_own)
-            )
-            wider = {"mean": float(diff), "ci95": float(1.96 * se), "n": int(len(spread_own))}
-        search_out[name] = {"road_mass_minus_chance": on_road, "spread_minus_approach": wider}
-        passes_c &= _passes_above(on_road) and _passes_above(wider)
-    out["c_search"] = {**search_out, "passes": bool(passes_c)}
+        _, spread_search = _centroids(alpha_all[search, h], centres)
+        _, spread_own = _centroids(alpha_all[approach & (head == h), h], centres)
+        wider = _difference(spread_search, spread_own)
+        out[name] = {"road_mass_minus_chance": on_road, "spread_minus_approach": wider}
+        passes &= _passes_above(on_road) and _passes_above(wider)
+    return {**out, "passes": bool(passes)}
 
-    frames = head == straight
+
+def _straight(alpha_all, head, centres, classes, cover):
+    """(d): the straight head's mass on the right sidewalk and on the lane markings, each above chance."""
+    frames = head == STRAIGHT
     right_half = centres[:, 0] > 0.5
     sidewalk = (_box_share(cover, classes == render.CLASS_SIDEWALK) >= SIDEWALK_BOX_SHARE) & right_half[None]
     marking = _box_share(cover, classes == render.CLASS_LANE_MARKING) >= MARKING_BOX_SHARE
-    on_sidewalk = _above_chance(alpha_all[frames, straight], sidewalk[frames])
-    on_marking = _above_chance(alpha_all[frames, straight], marking[frames])
-    out["d_straight"] = {
+    on_sidewalk = _above_chance(alpha_all[frames, STRAIGHT], sidewalk[frames])
+    on_marking = _above_chance(alpha_all[frames, STRAIGHT], marking[frames])
+    return {
         "frames": int(frames.sum()),
         "right_sidewalk_mass_minus_chance": on_sidewalk,
         "marking_mass_minus_chance": on_marking,
         "passes": bool(_passes_above(on_sidewalk) and _passes_above(on_marking)),
     }
-    return out
 
 
 def drive_report(alpha_all, data, spec):
