@@ -52,7 +52,7 @@ def train_step(config, state, batch, key):
     step_key = jax.random.fold_in(key, state.step)
     if config.data.augment:
         frames = augment.augment(step_key, frames)
-    dropout_key = jax.random.fold_in(step_key, 1) if config.model.get("top_box_dropout", 0.0) else None
+    dropout_key = jax.random.fold_in(step_key, 1) if state.predictor.spec.top_box_dropout else None
 
     def loss_fn(params):
         outputs = state.predictor.predict(params, frames, batch["command"], dropout_key=dropout_key)

@@ -30,7 +30,7 @@ import numpy as np
 
 from jaxdrive import commands as commands_lib
 from jaxdrive.evaluation import attention_measures as am
-from jaxdrive.evaluation import pointing
+from jaxdrive.evaluation import frame_stats, pointing
 from jaxdrive.sim import dynamics, env, render
 
 APPROACH_M = (5.0, 40.0)  # claim (b): junction distances along the route that count as an approach
@@ -53,10 +53,9 @@ def model_policy(predictor):
     return policy
 
 
-def _box_share(cover, mask):
-    """[N, R] share of each box's pixels in mask [N, H, W]."""
-    inside = np.einsum("nhw,rhw->nr", mask.astype(np.float32), cover.astype(np.float32))
-    return inside / cover.sum((1, 2))[None]
+def _own_heads(commands):
+    """[N] head index of each frame's command code (the codes of drives and datasets are valid)."""
+    return np.asarray(commands_lib.command_to_head(np.asarray(commands)))
 
 
 def _above_chance(alpha, box_mask):
@@ -87,7 +86,7 @@ def claims(alpha_all, data, spec):
     alpha_all [N, heads, R]: every head's attention on the frames of `data` (`pointing.game_frames`).
     """
     centres = am.box_centres(spec.boxes_image, spec.image_hw)
-    head = np.asarray([commands_lib.COMMAND_TO_HEAD[int(c)] for c in data["command"]])
+    head = _own_heads(data["command"])
     distance = data["junction_distance"]
     near = (distance >= APPROACH_M[0]) & (distance <= APPROACH_M[1])
     approach = (head > 0) & data["junction_in_view"] & near
@@ -143,7 +142,7 @@ def _search(alpha_all, head, centres, approach, data, cover):
     """(c): with no junction ahead, the turn heads keep to the road and spread wider than on approach."""
     classes = data["classes"]
     road = (classes == render.CLASS_ROAD) | (classes == render.CLASS_LANE_MARKING)
-    road_boxes = _box_share(cover, road) >= ROAD_BOX_SHARE
+    road_boxes = pointing.box_hits(cover, road, min_box_share=ROAD_BOX_SHARE)
     search = (head == 0) & ~data["junction_ahead"]
     out, passes = {"frames": int(search.sum())}, bool(search.sum() >= SIDES_MIN_FRAMES)
     for name, h in (("left", LEFT), ("right", RIGHT)):
@@ -160,8 +159,9 @@ def _straight(alpha_all, head, centres, classes, cover):
     """(d): the straight head's mass on the right sidewalk and on the lane markings, each above chance."""
     frames = head == STRAIGHT
     right_half = centres[:, 0] > 0.5
-    sidewalk = (_box_share(cover, classes == render.CLASS_SIDEWALK) >= SIDEWALK_BOX_SHARE) & right_half[None]
-    marking = _box_share(cover, classes == render.CLASS_LANE_MARKING) >= MARKING_BOX_SHARE
+    sidewalk = pointing.box_hits(cover, classes == render.CLASS_SIDEWALK, min_box_share=SIDEWALK_BOX_SHARE)
+    sidewalk &= right_half[None]
+    marking = pointing.box_hits(cover, classes == render.CLASS_LANE_MARKING, min_box_share=MARKING_BOX_SHARE)
     on_sidewalk = _above_chance(alpha_all[frames, STRAIGHT], sidewalk[frames])
     on_marking = _above_chance(alpha_all[frames, STRAIGHT], marking[frames])
     return {
@@ -175,7 +175,7 @@ def _straight(alpha_all, head, centres, classes, cover):
 def drive_report(alpha_all, data, spec):
     """Per head (on its own command's frames): the measures and both pointing games, plus the claims."""
     centres = am.box_centres(spec.boxes_image, spec.image_hw)
-    head = np.asarray([commands_lib.COMMAND_TO_HEAD[int(c)] for c in data["command"]])
+    head = _own_heads(data["command"])
     cover = pointing.frame_boxes(spec)
     masks = pointing.targets(data["classes"], data["agent_classes"])
     hits = {
@@ -200,7 +200,7 @@ def drive_report(alpha_all, data, spec):
 def held_out_report(alpha_all, commands, spec):
     """Per head, on the held-out frames of its own command: the scene-free measures."""
     centres = am.box_centres(spec.boxes_image, spec.image_hw)
-    head = np.asarray([commands_lib.COMMAND_TO_HEAD[int(c)] for c in commands])
+    head = _own_heads(commands)
     return {
         "frames": int(len(head)),
         "heads": {
@@ -213,14 +213,15 @@ def held_out_report(alpha_all, commands, spec):
 def attention_all(predictor, params, frames, chunk=64):
     """Every head's attention [N, heads, R] on uint8 frames [N, 88, 200, 3]."""
 
-    def run(p, f):
-        return predictor.predict(p, f, jnp.full(f.shape[:1], commands_lib.HEAD_TO_COMMAND[0]))[
-            "attention_all"
-        ]
+    if len(frames) == 0:
+        return np.zeros((0, commands_lib.NUM_HEADS, predictor.spec.num_regions))
 
-    run = jax.jit(run)
-    out = [np.asarray(run(params, frames[i : i + chunk])) for i in range(0, len(frames), chunk)]
-    return np.concatenate(out) if out else np.zeros((0, commands_lib.NUM_HEADS, predictor.spec.num_regions))
+    @jax.jit
+    def run(p, f):
+        commands = jnp.full(f.shape[:1], commands_lib.HEAD_TO_COMMAND[0])
+        return {"alpha": predictor.predict(p, f, commands)["attention_all"]}
+
+    return frame_stats.in_chunks(run, params, (np.asarray(frames),), chunk)["alpha"]
 
 
 def evaluate(

@@ -24,8 +24,6 @@ import numpy as np
 
 from jaxdrive.evaluation.frame_stats import mean_ci
 
-UNIFORM_48 = float(np.log(48))
-
 
 def entropy(alpha):
     """Per-row entropy of weights [..., R] in nats: [...]."""

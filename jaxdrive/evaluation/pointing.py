@@ -90,13 +90,8 @@ def route_agent(state):
 
 # The next junction (claims (b) and (c) of `attention_game`): the first intersection passage whose
 # end lies within JUNCTION_LOOKAHEAD m of the route ahead; its centre is the waypoint half the
-# passage's length before that end (route.build's arcs and straight passage).
+# passage's length (`route.PASSAGE_LENGTH`) before that end.
 JUNCTION_LOOKAHEAD = 60
-PASSAGE_LENGTH = {
-    route_lib.LEFT: town_lib.LEFT_TURN_RADIUS * np.pi / 2,
-    route_lib.RIGHT: town_lib.RIGHT_TURN_RADIUS * np.pi / 2,
-    route_lib.STRAIGHT: 2 * town_lib.PASSAGE,
-}
 
 
 def next_junction(state):
@@ -113,7 +108,8 @@ def next_junction(state):
     after = (~turn) & (k > start)
     end = jnp.argmax(after) - 1  # the passage's last waypoint
     kind = command[index[jnp.maximum(end, 0)]]
-    length = jnp.select([kind == code for code in PASSAGE_LENGTH], list(PASSAGE_LENGTH.values()), 0.0)
+    lengths = {route_lib.TURN_COMMAND[k]: v for k, v in route_lib.PASSAGE_LENGTH.items()}
+    length = jnp.select([kind == code for code in lengths], list(lengths.values()), 0.0)
     middle = jnp.round(end - length / 2).astype(jnp.int32)
     ahead = turn.any() & after.any() & (middle > 0)
     centre = route_xy[index[jnp.clip(middle, 0, JUNCTION_LOOKAHEAD - 1)]]

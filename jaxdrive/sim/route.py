@@ -29,6 +29,12 @@ SPACING = 1.0  # m between waypoints
 COMMAND_LEAD = 12.0  # m before a passage (so ~20 m before the node centre) a command starts
 FOLLOW, LEFT, RIGHT, STRAIGHT = commands_lib.HEAD_TO_COMMAND  # 2, 3, 4, 5
 TURN_COMMAND = {"left": LEFT, "right": RIGHT, "straight": STRAIGHT}
+# Length (m) of the passage through a node, by kind: a straight line across, or the quarter arc.
+PASSAGE_LENGTH = {
+    "straight": 2 * town_lib.PASSAGE,
+    "left": town_lib.LEFT_TURN_RADIUS * np.pi / 2,
+    "right": town_lib.RIGHT_TURN_RADIUS * np.pi / 2,
+}
 MAX_LANES = max(2 * len(spec.roads) for spec in town_lib.TOWN_SPECS.values())  # lanes per town, padded
 
 
@@ -138,17 +144,12 @@ def build(town, lanes, start_s, goal_s):
         entry = lane_point(town, lane, town.length(*lane) - p)
         d = town.direction(*lane)
         if kind == "straight":
-            arc, arc_len = _line(town, lane, town.length(*lane) - p, town.length(*lane) + p), 2 * p
+            arc = _line(town, lane, town.length(*lane) - p, town.length(*lane) + p)
         elif kind == "left":
-            arc, arc_len = (
-                _arc(entry, d, 1, town_lib.LEFT_TURN_RADIUS),
-                town_lib.LEFT_TURN_RADIUS * np.pi / 2,
-            )
+            arc = _arc(entry, d, 1, town_lib.LEFT_TURN_RADIUS)
         else:
-            arc, arc_len = (
-                _arc(entry, d, -1, town_lib.RIGHT_TURN_RADIUS),
-                town_lib.RIGHT_TURN_RADIUS * np.pi / 2,
-            )
+            arc = _arc(entry, d, -1, town_lib.RIGHT_TURN_RADIUS)
+        arc_len = PASSAGE_LENGTH[kind]
         node = lane[1]
         passages.append((node, kind, town.is_intersection(node), s, s + arc_len))
         pieces.append(arc)
