@@ -403,9 +403,8 @@ def _faithfulness_lines(runs, suite):
     header = ["run", "frames", "entropy (nats)", "Spearman(alpha, effect)", "top = most causal"]
     header += [f"deletion AUC - random: {o}" for o in FAITHFUL_ORDERS]
     header += [f"road ahead hit: {m}" for m in (*FAITHFUL_ORDERS, "random")]
-    return [
-        "## Faithfulness of the explanations",
-        "",
+    return _table_section(
+        "Faithfulness of the explanations",
         "Per run, on validation frames under their own command (`make explain-eval`; a run without "
         "attention has the baselines' pointing game only): "
         "the attention's entropy, the rank correlation of the attention with the causal effect of "
@@ -413,12 +412,15 @@ def _faithfulness_lines(runs, suite):
         "deletion-curve area of |delta steer| above a random order (higher: the order finds what "
         "the steer depends on sooner), and the pointing game on simulator frames (share of frames "
         "whose top box covers the road ahead; `random` is chance). ± is 1.96 standard errors.",
-        "",
-        "| " + " | ".join(header) + " |",
-        "|" + " --- |" * len(header),
-        *rows,
-        "",
-    ]
+        header,
+        rows,
+    )
+
+
+def _table_section(title, text, header, rows):
+    """A report section: its heading, a paragraph, and a table of header [names] over rows [lines]."""
+    table = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header), *rows]
+    return [f"## {title}", "", text, "", *table, ""]
 
 
 def _attention_measure_lines(runs, suite):
@@ -432,18 +434,14 @@ def _attention_measure_lines(runs, suite):
     if not rows:
         return []
     header = ["run", *attention_table.SUMMARY_HEADER]
-    return [
-        "## What the attention shows",
-        "",
+    return _table_section(
+        "What the attention shows",
         "Per head, on the frames of its own command (docs/design.md, \"What the attention shows\"): "
         "entropy, input dependence and top share on validation frames; the pointing game on the "
         "expert's drives; the paper's claims (a)-(d) that pass on the model's own drives.",
-        "",
-        "| " + " | ".join(header) + " |",
-        "|" + " --- |" * len(header),
-        *rows,
-        "",
-    ]
+        header,
+        rows,
+    )
 
 
 def write_report(sweep, root="workdirs/sweeps", suite="corl2017", seed=0):
