@@ -135,6 +135,7 @@ def get_config(arg=None):
     c.attention_loss.look_sharpness = 8.0
     c.attention_loss.look_agent_share = 0.6
     c.attention_loss.look_far_share = 0.25
+    c.attention_loss.look_agent_repeat = 1.0  # a frame with the road user on the route, in the mean
     # 'constant' (the paper) or 'warmup_cosine': linear warm-up over warmup_steps,
     # then cosine decay to learning_rate * final_lr_fraction at the last step.
     c.lr_schedule = "constant"

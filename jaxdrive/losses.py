@@ -95,10 +95,19 @@ def look_target(look, has_look, pooling, sharpness=2.0, agent_share=0.6, far_sha
     return target, has_look & (mix.sum(-1) > 0)
 
 
-def look_loss(alpha, target, valid):
-    """Mean KL(target || alpha) over the valid frames, nats: alpha [B, R] is the command's head."""
+def look_loss(alpha, target, valid, weight=None):
+    """Weighted mean KL(target || alpha) over the valid frames, nats: alpha [B, R] is the command's head.
+
+    weight [B] (None: 1 each) is each frame's weight in the mean.
+    """
     kl = jnp.sum(target * (jnp.log(jnp.maximum(target, 1e-12)) - jnp.log(jnp.maximum(alpha, 1e-12))), -1)
-    return jnp.sum(jnp.where(valid, kl, 0.0)) / jnp.maximum(valid.sum(), 1)
+    weight = jnp.where(valid, 1.0 if weight is None else weight, 0.0)
+    return jnp.sum(weight * kl) / jnp.maximum(weight.sum(), 1e-12)
+
+
+def agent_frames(look):
+    """bool [B]: the frames whose look map [B, 22, 50] shows the road user on the route."""
+    return (look == look_codes.ROUTE_AGENT).any((1, 2))
 
 
 def attention_terms(config, outputs, batch=None, spec=None):
@@ -109,7 +118,9 @@ def attention_terms(config, outputs, batch=None, spec=None):
     entropy_ceiling (nats; a ceiling of 0 is none). Both read every head on
     every frame of the batch. look_weight scales `look_loss` on the command's
     head towards `look_target` (look_sharpness, look_agent_share, look_far_share) of the
-    batch's look maps, boxes from `spec`: privileged labels, training only.
+    batch's look maps, boxes from `spec`: privileged labels, training only. A
+    frame that shows the road user on the route counts look_agent_repeat times
+    in that loss's mean (1: as any frame).
     """
     terms = {}
     cfg = config.get("attention_loss")
@@ -126,7 +137,8 @@ def attention_terms(config, outputs, batch=None, spec=None):
             cfg.look_agent_share,
             cfg.look_far_share,
         )
-        terms["look"] = cfg.look_weight * look_loss(outputs["attention"], target, valid)
+        weight = 1.0 + (cfg.get("look_agent_repeat", 1.0) - 1.0) * agent_frames(batch["look"])
+        terms["look"] = cfg.look_weight * look_loss(outputs["attention"], target, valid, weight)
     if cfg.get("balance_weight", 0.0) > 0:
         terms["balance"] = cfg.balance_weight * attention_balance(alpha)
     if cfg.get("entropy_weight", 0.0) > 0:
@@ -155,6 +167,12 @@ def check_attention_loss(config):
         raise errors.ConfigError(
             f"config.attention_loss.entropy_ceiling={ceiling}: expected 0 (none) or at least "
             f"entropy_floor={floor}"
+        )
+    agent_repeat = float(cfg.get("look_agent_repeat", 1.0))
+    if not agent_repeat >= 1:
+        raise errors.ConfigError(
+            f"config.attention_loss.look_agent_repeat={agent_repeat}: expected a count >= 1 "
+            "(1: a frame with the road user on the route counts as any frame)"
         )
     for name in ("look_agent_share", "look_far_share"):
         share = float(cfg.get(name, 0.0))

@@ -174,6 +174,30 @@ def test_attention_terms_use_the_look_map_only_when_asked():
         losses.check_attention_loss(c)
 
 
+def test_look_agent_repeat_weighs_the_frames_that_show_the_road_user_on_the_route():
+    spec = _spec()
+    c = paper.get_config()
+    c.attention_loss.look_weight = 1.0
+    alpha = jax.nn.softmax(jax.random.normal(jax.random.key(0), (2, 4, 48)))
+    outputs = {"attention_all": alpha, "attention": alpha[:, 0]}
+    batch = {"look": _planted_look(), "has_look": jnp.ones(2, bool)}  # frame 1 alone shows the agent
+    np.testing.assert_array_equal(np.asarray(losses.agent_frames(batch["look"])), [False, True])
+    pooling = losses.look_pooling(spec.boxes_image, spec.image_hw)
+    a = c.attention_loss
+    target, valid = losses.look_target(
+        batch["look"], batch["has_look"], pooling, a.look_sharpness, a.look_agent_share, a.look_far_share
+    )
+    kl = [float(losses.look_loss(alpha[i : i + 1, 0], target[i : i + 1], valid[i : i + 1])) for i in (0, 1)]
+    assert kl[0] != pytest.approx(kl[1])
+    for repeat in (1.0, 4.0):
+        c.attention_loss.look_agent_repeat = repeat
+        look = float(losses.attention_terms(c, outputs, batch, spec)["look"])
+        np.testing.assert_allclose(look, (kl[0] + repeat * kl[1]) / (1 + repeat), rtol=1e-5)
+    c.attention_loss.look_agent_repeat = 0.5
+    with pytest.raises(errors.ConfigError, match="look_agent_repeat=0.5: expected a count >= 1"):
+        losses.check_attention_loss(c)
+
+
 def test_a_look_loss_on_data_without_look_maps_is_one_clear_error(tmp_path):
     synthetic.write_dataset(tmp_path / "src", num_files=2, frames_per_file=12, seed=1)
     c = paper.get_config()
