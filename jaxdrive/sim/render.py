@@ -533,12 +533,28 @@ def render(
     rays, t_ground, grid = _camera_grid(cam_yaw, supersample, cull)
     hits = _hits(world, town, cam_xy, rays, t_ground, boxes, num_static, grid)
     colour = _shade(weather_row, cam_xy, rays, hits, boxes)
+    rain = weather_lib.param(weather_row, "rain")
+    if cull and supersample == 1:
+        # Rain and the conversion to bytes pixel by pixel in strip order, then one
+        # reordering of the bytes (the same frame: the same operations on each pixel).
+        rows, cols = (x[None] for x in _strip_pixels())
+        return jnp.transpose(_unstrip(_to_bytes(_rain(colour, rain, step, rows, cols)), 1), (1, 2, 0))
     h, wd = OUT_H * supersample, OUT_W * supersample
     colour = _unstrip(colour, supersample) if cull else colour.reshape(3, h, wd)
     if supersample > 1:
         colour = colour.reshape(3, OUT_H, supersample, OUT_W, supersample).mean((2, 4))
-    colour = _rain(colour, weather_lib.param(weather_row, "rain"), step)
-    return jnp.transpose((jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8), (1, 2, 0))
+    return jnp.transpose(_to_bytes(_rain(colour, rain, step)), (1, 2, 0))
+
+
+def _to_bytes(colour):
+    return (jnp.clip(colour, 0.0, 1.0) * 255 + 0.5).astype(jnp.uint8)
+
+
+@functools.cache
+def _strip_pixels():
+    """(row, column) int32 [88 * 200] of each output pixel, in strip order (`_strips`)."""
+    rows, cols = np.meshgrid(np.arange(OUT_H), np.arange(OUT_W), indexing="ij")
+    return tuple(_strips(x.reshape(-1), 1).astype(np.int32) for x in (rows, cols))
 
 
 def classes(world, town, cam_xy, cam_yaw, boxes, num_static=K_STATIC, cull=True):
@@ -669,8 +685,8 @@ def _shade(weather_row, cam_xy, rays, hits, boxes):
 
     # Boxes: the hit box of each pixel.
     box = _per_pixel(boxes, idx)
-    cb, sb = jnp.cos(box.yaw), jnp.sin(box.yaw)
-    hx, hy = cam_xy[0] + t_box * dx - box.centre[0], cam_xy[1] + t_box * dy - box.centre[1]
+    cb, sb = box.cos_yaw, box.sin_yaw
+    hx, hy = cam_xy[0] + t_box * dx - box.centre_x, cam_xy[1] + t_box * dy - box.centre_y
     local_x, local_y = cb * hx + sb * hy, -sb * hx + cb * hy
     z = CAMERA_UP + t_box * dz
     ldx, ldy = cb * dx + sb * dy, -sb * dx + cb * dy
@@ -691,28 +707,47 @@ def _shade(weather_row, cam_xy, rays, hits, boxes):
     return colour + 0.3 * weather_lib.param(w, "clouds") * (grey - colour)
 
 
+class _PixelBox(NamedTuple):
+    """The fields of its hit box that shading reads, per pixel: each [P], colour [3, P]."""
+
+    centre_x: jax.Array
+    centre_y: jax.Array
+    cos_yaw: jax.Array
+    sin_yaw: jax.Array
+    z1: jax.Array
+    kind: jax.Array
+    variant: jax.Array
+    colour: jax.Array
+
+
 def _per_pixel(boxes, idx):
-    """The box of each pixel: world.Boxes [K] gathered at idx [P], fields channel-major.
+    """The box of each pixel, boxes world.Boxes [K] gathered at idx [P]: a _PixelBox.
 
-    Returns a world.Boxes whose fields are [P], and [2, P] or [3, P] for
-    centre, half and colour, like every per-pixel array here. All fields
-    travel in one gather of a [fields, K] float32 table.
+    Only the fields shading reads travel, in one gather of a [10, K] float32 table; the
+    yaw's cosine and sine are taken per box, before the gather (the same values).
     """
-    leaves, treedef = jax.tree.flatten(boxes)
-    columns = [x.reshape(x.shape[0], -1).T.astype(jnp.float32) for x in leaves]
-    table = jnp.take(jnp.concatenate(columns), idx, axis=1)  # [fields, P]
-    parts = jnp.split(table, np.cumsum([c.shape[0] for c in columns])[:-1])
-    fields = [p if x.ndim == 2 else p[0].astype(x.dtype) for p, x in zip(parts, leaves, strict=True)]
-    return jax.tree.unflatten(treedef, fields)
+    per_box = [
+        boxes.centre[:, 0],
+        boxes.centre[:, 1],
+        jnp.cos(boxes.yaw),
+        jnp.sin(boxes.yaw),
+        boxes.z1,
+        boxes.kind.astype(jnp.float32),
+        boxes.variant.astype(jnp.float32),
+    ]
+    table = jnp.take(jnp.concatenate([jnp.stack(per_box), boxes.colour.T.astype(jnp.float32)]), idx, axis=1)
+    rows = list(table[:7])
+    rows[5], rows[6] = rows[5].astype(boxes.kind.dtype), rows[6].astype(boxes.variant.dtype)
+    return _PixelBox(*rows, colour=table[7:])
 
 
-def _rain(colour, rain, step):
+def _rain(colour, rain, step, r=None, c=None):
     """Falling streaks (6 rows long, moving 9 rows a step) and sensor noise, scaled by rain.
 
-    colour: [3, 88, 200].
+    colour: [3, 88, 200]; or [3, P] with r and c [1, P], each pixel's output row and column.
     """
-    r = jnp.arange(OUT_H)[:, None]
-    c = jnp.arange(OUT_W)[None, :]
+    if r is None:
+        r, c = jnp.arange(OUT_H)[:, None], jnp.arange(OUT_W)[None, :]
     streak = _hash(c, (r + 9 * step) // 6, 11) < 0.07 * rain
     noise = (_hash(r, c, step + 101) - 0.5) * 0.08 * rain
     return colour + (0.22 * streak + noise)
