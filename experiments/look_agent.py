@@ -5,9 +5,9 @@ levers against collapse"):
   attention_loss.look_agent_repeat = 8.0   a frame whose look map shows the road
                                            user on the route ahead counts 8 times
                                            in the look loss's mean
-About 4% of the default data's frames show one, so the look loss spent about
-4% of its weight on road users and the rest on the route; with 8 repeats, about
-a quarter. The target on each frame, the model, the data and the schedule are
+About 10% of the default data's frames show one (4% of the random walks, 12%
+of the coverage episodes), so the look loss spent about 10% of its weight on
+road users and the rest on the route; with 8 repeats, about half. The target on each frame, the model, the data and the schedule are
 `look_attention`'s.
 """
 
