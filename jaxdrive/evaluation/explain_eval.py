@@ -75,17 +75,14 @@ def evaluate_workdir(
     frames, the expert's drives and, with own_drives, the model's own drives
     of the same episodes.
     """
-    pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
-    drives = pointing.game_frames(pointing_frames, seed) if pointing_frames > 0 else None
+    drives = expert_drives(pointing_frames, seed)
     game = pointing.pointing_game(predictor, params, seed=seed, frames=drives) if drives else None
     out_dir = Path(out_dir or Path(workdir) / "eval" / "explanations")
     if predictor.spec.variant == "no_attention":  # no boxes to remove: the baselines' pointing game only
         return {**faithfulness_report.write_pointing_only(out_dir, game), "out_dir": str(out_dir)}
-    frames, steer, commands = validation_frames(config, workdir, frames)
-    attention = attention_game.evaluate(
-        predictor, params, (frames, commands), drives, own_drives and drives is not None,
-        pointing_frames, seed, look_config(config),
-    )  # fmt: skip
+    (frames, steer, commands), attention = attention_measures(
+        config, predictor, params, workdir, frames, pointing_frames, drives, seed, own_drives
+    )
     report = evaluate_faithfulness(
         predictor,
         params,
@@ -106,6 +103,27 @@ def evaluate_workdir(
     return {**report, "out_dir": str(out_dir)}
 
 
+def expert_drives(pointing_frames=None, seed=0):
+    """`pointing.game_frames` of about pointing_frames frames (None: pointing.FRAMES; 0: None)."""
+    pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
+    return pointing.game_frames(pointing_frames, seed) if pointing_frames > 0 else None
+
+
+def attention_measures(config, predictor, params, workdir, frames, pointing_frames, drives, seed, own_drives):
+    """((frames, expert steer, commands) of the validation split, `attention_game.evaluate`'s dict).
+
+    drives: `expert_drives(pointing_frames, seed)`; own_drives: also on the model's own drives
+    of the same episodes (none without expert drives).
+    """
+    held_out = validation_frames(config, workdir, frames)
+    pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
+    attention = attention_game.evaluate(
+        predictor, params, (held_out[0], held_out[2]), drives, own_drives and drives is not None,
+        pointing_frames, seed, look_config(config),
+    )  # fmt: skip
+    return held_out, attention
+
+
 def look_config(config):
     """config.attention_loss when the run trained with the look loss, else None."""
     cfg = config.get("attention_loss")
@@ -117,13 +135,10 @@ def attention_workdir(config, predictor, params, workdir, frames=512, pointing_f
     """Only the attention's measures (`attention_game.evaluate`), written to WORKDIR/eval/attention.json."""
     if predictor.spec.variant == "no_attention":
         raise ValueError(f"{workdir}: the 'no_attention' variant has no attention to measure")
-    pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
-    drives = pointing.game_frames(pointing_frames, seed) if pointing_frames > 0 else None
-    held_out = validation_frames(config, workdir, frames)
-    report = attention_game.evaluate(
-        predictor, params, (held_out[0], held_out[2]), drives, own_drives and drives is not None,
-        pointing_frames, seed, look_config(config),
-    )  # fmt: skip
+    drives = expert_drives(pointing_frames, seed)
+    _, report = attention_measures(
+        config, predictor, params, workdir, frames, pointing_frames, drives, seed, own_drives
+    )
     report["step"] = step
     path = Path(workdir) / "eval" / "attention.json"
     path.parent.mkdir(parents=True, exist_ok=True)
