@@ -7,8 +7,8 @@ levers against collapse"):
                                            in the look loss's mean
 About 10% of the default data's frames show one (4% of the random walks, 12%
 of the coverage episodes), so the look loss spent about 10% of its weight on
-road users and the rest on the route; with 8 repeats, about half. The target on each frame, the model, the data and the schedule are
-`look_attention`'s.
+road users and the rest on the route; with 8 repeats, about half. The target
+on each frame, the model, the data and the schedule are `look_attention`'s.
 """
 
 from experiments import look_attention

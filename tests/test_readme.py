@@ -25,7 +25,10 @@ def test_the_readme_table_is_the_generated_one():
 
 def test_a_typed_table_is_replaced_by_the_generated_one():
     text = README.read_text()
-    typed = text.replace("| 100 (100) | 97 (95) |", "| 100 (100) | 99 (95) |", 1)
+    row = next(line for line in text.splitlines() if line.startswith("| training"))
+    cell = re.search(r"\| (\d+) \(", row)  # the first success %, typed one point off
+    wrong = str(int(cell.group(1)) - 1)
+    typed = text.replace(row, row[: cell.start(1)] + wrong + row[cell.end(1) :], 1)
     assert typed != text
     assert readme_table.generated(typed) == text
 

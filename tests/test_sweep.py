@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from jaxdrive import configs, report, sweep
+from jaxdrive import config_checks, configs, report, sweep
 from jaxdrive.errors import ConfigError
 
 
@@ -28,6 +28,13 @@ def test_sweeps_list_the_papers_comparisons():
     for run in cpu.values():  # every run is a valid config, with the recipe the sweep began with
         config = configs.load(run.experiment, run.overrides)
         assert config.dagger.takeover_distance == 2.0
+    look = {r.name: r for r in configs.load_sweep("look_tables")}
+    assert list(look)[:2] == ["attention_s0", "no_attention_s0"] and len(look) == 6
+    for run in look.values():  # the default's recipe; no attention has no look term to train
+        config = configs.load(run.experiment, run.overrides)
+        config_checks.check_config(config)
+        assert config.dagger.takeover_distance == 4.0
+        assert (config.attention_loss.look_weight > 0) == (config.model.variant != "no_attention")
 
 
 def test_overrides_are_checked():
