@@ -61,8 +61,7 @@ def entropy_hinge(alpha, floor, ceiling=None):
 
 def look_pooling(boxes_image, image_hw):
     """float32 [R, 22 * 50]: each box's mean over the look cells whose centres it holds."""
-    scale = np.asarray([LOOK_SHAPE[1] / image_hw[1], LOOK_SHAPE[0] / image_hw[0]] * 2)
-    cover = roi.box_coverage(np.asarray(boxes_image) * scale, LOOK_SHAPE).astype(np.float32)
+    cover = roi.box_coverage(boxes_image, LOOK_SHAPE, image_hw).astype(np.float32)
     cover = cover.reshape(len(cover), -1)
     return cover / np.maximum(cover.sum(-1, keepdims=True), 1.0)
 

@@ -200,8 +200,7 @@ def targets(classes, agent_classes):
 
 def frame_boxes(spec):
     """bool [R, 88, 200]: the pixels of the 88 x 200 frame each of the model's boxes covers."""
-    scale = np.asarray([render.OUT_W / spec.image_hw[1], render.OUT_H / spec.image_hw[0]] * 2)
-    return roi.box_coverage(np.asarray(spec.boxes_image) * scale, (render.OUT_H, render.OUT_W))
+    return roi.box_coverage(spec.boxes_image, (render.OUT_H, render.OUT_W), spec.image_hw)
 
 
 def box_hits(cover, target, min_box_share=None, min_target_share=None):

@@ -303,9 +303,15 @@ def _range_max(levels, lo, hi, axis, stride=1, offset=0):
     return tuple(out)
 
 
-def box_coverage(boxes_image, image_hw):
-    """bool [R, H, W]: pixel (y, x) is covered by box (x0, y0, x1, y1) when its centre is inside."""
+def box_coverage(boxes_image, image_hw, boxes_hw=None):
+    """bool [R, H, W]: pixel (y, x) is covered by box (x0, y0, x1, y1) when its centre is inside.
+
+    image_hw: the (H, W) grid of pixels (or cells); boxes_hw: the (height, width) of the
+    image the boxes are given in, when it is not that grid (they are scaled onto it).
+    """
     height, width = image_hw
+    if boxes_hw is not None:
+        boxes_image = np.asarray(boxes_image) * np.asarray([width / boxes_hw[1], height / boxes_hw[0]] * 2)
     ys = np.arange(height)[None, :, None] + 0.5
     xs = np.arange(width)[None, None, :] + 0.5
     b = np.asarray(boxes_image, np.float64)[:, :, None, None]

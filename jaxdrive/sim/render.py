@@ -736,9 +736,11 @@ def _per_pixel(boxes, idx):
         boxes.variant.astype(jnp.float32),
     ]
     table = jnp.take(jnp.concatenate([jnp.stack(per_box), boxes.colour.T.astype(jnp.float32)]), idx, axis=1)
-    rows = list(table[:7])
-    rows[5], rows[6] = rows[5].astype(boxes.kind.dtype), rows[6].astype(boxes.variant.dtype)
-    return _PixelBox(*rows, colour=table[7:])
+    centre_x, centre_y, cos_yaw, sin_yaw, z1, kind, variant = table[: len(per_box)]
+    return _PixelBox(
+        centre_x, centre_y, cos_yaw, sin_yaw, z1,
+        kind.astype(boxes.kind.dtype), variant.astype(boxes.variant.dtype), colour=table[len(per_box) :],
+    )  # fmt: skip
 
 
 def _rain(colour, rain, step, r=None, c=None):
