@@ -1,6 +1,6 @@
-"""The default with attention that follows the scene: a load balance and an entropy band on the heads.
+"""`no_look` (the default without the look map) with a load balance and an entropy band on the heads.
 
-Deviations from `default`, each a named field (docs/design.md, "Attention
+Deviations from `no_look`, each a named field (docs/design.md, "Attention
 levers against collapse"):
   attention_loss.balance_weight = 1.0   log 48 - H(batch-mean alpha) per head: no
                                         head may give every frame the same boxes
@@ -10,11 +10,11 @@ levers against collapse"):
 The model, its joint logit layer, the data and the schedule are the default's.
 """
 
-from experiments import default
+from experiments import no_look
 
 
 def get_config(arg=None):
-    config = default.get_config(arg)
+    config = no_look.get_config(arg)
     config.attention_loss.balance_weight = 1.0
     config.attention_loss.entropy_weight = 0.1
     config.attention_loss.entropy_floor = 1.0

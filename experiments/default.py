@@ -15,7 +15,15 @@ Deviations from `paper`, each a named field:
   max_checkpoints_to_keep      every checkpoint of the run (11, 86 MB each: every
                                250 steps, round 2's first step and the last), so
                                one run gives a learning curve; training is unchanged
-Adam, batch 64, the box grid, the heads and the loss are the paper's.
+  attention_loss.look_weight   0.1: KL(target || alpha) on the command's head, the
+                               target from each simulator frame's look map (the
+                               route near and far ahead, the road user on it;
+                               docs/design.md): privileged labels at training time
+                               only. Without it (`no_look`) each head collapses onto
+                               one box; with it the heads follow the route into
+                               turns (results/default/attention_levers/)
+Adam, batch 64, the box grid, the heads and the steering loss are the paper's.
+Data without look maps (CARLA's files) needs look_weight=0 (`no_look`).
 """
 
 from experiments import paper
@@ -46,4 +54,5 @@ def get_config(arg=None):
     config.checkpoint_every_steps = 250
     config.max_checkpoints_to_keep = 12
     config.eval_batches = 10
+    config.attention_loss.look_weight = 0.1
     return config

@@ -1,7 +1,8 @@
-"""The default with attention taught where to look: a KL to the simulator's look map.
+"""The look map's lever as its row of the lever table ran it: `no_look` with attention_loss.look_weight = 0.1.
 
-Deviations from `default`, each a named field (docs/design.md, "Attention
-levers against collapse"):
+The same config as `default`, which took it up (tests/test_look.py holds the
+two equal). Deviation from `no_look`, a named field (docs/design.md,
+"Attention levers against collapse"):
   attention_loss.look_weight = 0.1       KL(target || alpha) on the command's head,
                                          target from each frame's look map
                                          (`jaxdrive.sim.look`): the route near and
@@ -12,14 +13,13 @@ with the target's shape at the config's defaults (experiments/paper.py):
   attention_loss.look_far_share = 0.25   of the route's share on its far part,
                                          8-30 m ahead (the rest: 0-8 m)
 The look map is privileged ground truth from the simulator, read at training
-time only: the model sees the camera frame and the command, as in `default`.
-The model, its joint logit layer, the data and the schedule are the default's.
+time only: the model sees the camera frame and the command, as in `paper`.
 """
 
-from experiments import default
+from experiments import no_look
 
 
 def get_config(arg=None):
-    config = default.get_config(arg)
+    config = no_look.get_config(arg)
     config.attention_loss.look_weight = 0.1
     return config

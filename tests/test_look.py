@@ -209,3 +209,13 @@ def test_a_look_loss_on_data_without_look_maps_is_one_clear_error(tmp_path):
         errors.ConfigError, match="look_weight=0.1: no training frame of .*src has a look map"
     ):
         input_pipeline.create_datasets(c)
+
+
+def test_the_default_is_the_look_map_lever_and_no_look_is_the_default_without_it():
+    from experiments import default, look_attention, no_look
+
+    assert default.get_config().to_dict() == look_attention.get_config().to_dict()
+    base, plain = default.get_config(), no_look.get_config()
+    assert base.attention_loss.look_weight > 0 and plain.attention_loss.look_weight == 0
+    base.attention_loss.look_weight = 0.0
+    assert base.to_dict() == plain.to_dict()  # no_look differs by the look term alone

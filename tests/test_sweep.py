@@ -22,7 +22,7 @@ def test_sweeps_list_the_papers_comparisons():
     assert len(configs.load_sweep("lr_batch")) == 9
     cpu = {r.name: r for r in configs.load_sweep("cpu_tables")}
     assert list(cpu)[:4] == ["attention_s0", "no_attention_s0", "attention_s1", "no_attention_s1"]
-    assert all(r.experiment == "default" for r in cpu.values())
+    assert all(r.experiment == "no_look" for r in cpu.values())
     assert cpu["no_big_v_s0"].overrides["model.box_types"] == ("big_h", "medium", "small")
     assert cpu["no_medium_s1"].overrides["seed"] == 1 and cpu["independent_rois_s1"].overrides["seed"] == 1
     for run in cpu.values():  # every run is a valid config, with the recipe the sweep began with
