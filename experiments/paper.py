@@ -65,6 +65,20 @@ def get_config(arg=None):
     # Training only: the chance that a head's most attended box is removed
     # (its weight set to 0, the rest renormalised) for a sample.
     c.model.top_box_dropout = 0.0
+    # What each head predicts: 'steer' (the paper: throttle and brake come from
+    # the speed controller at the cruise speed) or 'steer_throttle_brake' (CIL's
+    # three controls from the frame, the command and the measured speed, with
+    # CILRS's speed branch: the braking driver, docs/design.md).
+    c.model.controls = "steer"
+    c.model.speed_scale = 40.0  # km/h: the unit of the measured and the predicted speed
+
+    # The braking driver's loss terms beside the paper's steer MSE (weight 1):
+    # MSE of throttle and brake, and of the speed branch in units of speed_scale.
+    # CIL's and CILRS's ratios (0.5 steer, 0.45 throttle, 0.05 brake, 0.05 speed).
+    c.control_loss = ml_collections.ConfigDict()
+    c.control_loss.throttle_weight = 0.9
+    c.control_loss.brake_weight = 0.1
+    c.control_loss.speed_weight = 0.1
 
     c.data = ml_collections.ConfigDict()
     # 'corl2017': a folder of CoRL2017 files (corl2017_dir); 'synthetic':
@@ -99,6 +113,9 @@ def get_config(arg=None):
     # on routes that are never the benchmark's own start/goal pairs.
     c.data.sim.routes = "random"
     c.data.sim.noise_share = 0.2  # share of the time with CIL steering noise injected
+    # The random walks' and DAgger rounds' traffic: 'corl2017' (the dynamic tasks')
+    # or a NoCrash level, 'regular' or 'dense', with its crossing pedestrians.
+    c.data.sim.traffic = "corl2017"
 
     # DAgger (Ross et al. 2011): after training, the model drives while the
     # expert labels every state it visits; the labelled frames join the data

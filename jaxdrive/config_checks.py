@@ -32,6 +32,7 @@ def check_config(config):
     train_state.learning_rate(config, total_steps)
     train_state.check_attention_lr_scale(config)
     losses.check_attention_loss(config)
+    losses.check_control_loss(config)
     _check_data(config.data)
     if rounds.count:
         _check_sim(config.data.sim)
@@ -48,6 +49,9 @@ def _check_data(data):
         corl2017_tfds.check_name(data.dataset_name)
     if source == "sim":
         _check_sim(data.sim)
+        traffic = data.sim.get("traffic", "corl2017")
+        if traffic not in sim_data.TRAFFIC:
+            raise ValueError(f"config.data.sim.traffic={traffic!r}: expected one of {sim_data.TRAFFIC}")
         routes = data.sim.get("routes", "random")
         if routes not in data_sources.SIM_ROUTES:
             raise ValueError(f"config.data.sim.routes={routes!r}: expected one of {data_sources.SIM_ROUTES}")

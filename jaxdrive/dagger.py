@@ -86,4 +86,5 @@ def collect_round(config, rounds, k, predictor, params, progress=True):
             batch_size=int(sim.batch_episodes),
             routes=d.get("routes", "random"),
             progress=progress,
+            traffic=sim.get("traffic", "corl2017"),
         )

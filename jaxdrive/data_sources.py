@@ -87,8 +87,11 @@ def _collect_sim(sim, out):
         noise_share=sim.get("noise_share", sim_data.sim_collect.NOISE_SHARE),
     )
     if routes != "coverage":
+        traffic = sim.get("traffic", "corl2017")
         with folder_lock.writer(out[0], f"collecting {sim.episodes} episodes in {sim.town}"):
-            sim_data.collect(out[0], sim.episodes, files_per_episode=sim.files_per_episode, **kw)
+            sim_data.collect(
+                out[0], sim.episodes, files_per_episode=sim.files_per_episode, traffic=traffic, **kw
+            )
     if routes != "random":
         with folder_lock.writer(out[-1], f"collecting the coverage episodes of {sim.town}"):
             sim_data.collect(out[-1], 0, files_per_episode=1, routes="coverage", **kw)

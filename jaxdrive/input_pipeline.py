@@ -12,6 +12,7 @@ A batch is a dict of numpy arrays:
   command int32   [B]              CoRL2017 command codes (0/2/3/4/5)
   noise   bool    [B]              steering noise was injected
   speed   float32 [B]              km/h
+  gas, brake float32 [B]           the expert's throttle and brake in [0, 1]
   look    uint8   [B, 22, 50]      the simulator's look map (`jaxdrive.sim.look`), zeros
   has_look bool   [B]              where the source file has none (CARLA's)
   file    str     [B]              source file name, frame int32 [B]: traceability
@@ -51,6 +52,8 @@ def _to_batch(records):
         "command": np.asarray([r["command"] for r in records], np.int32),
         "noise": np.asarray([r["noise"] for r in records], bool),
         "speed": np.asarray([r["speed"] for r in records], np.float32),
+        "gas": np.asarray([r["gas"] for r in records], np.float32),
+        "brake": np.asarray([r["brake"] for r in records], np.float32),
         "look": np.stack([r["look"] for r in records]),
         "has_look": np.asarray([r["has_look"] for r in records], bool),
         "file": np.asarray([_text(r["file"]) for r in records]),

@@ -1,4 +1,5 @@
-"""The steering loss and the per-sample evaluation step, shared by training and evaluation."""
+"""The steering loss, the braking model's control terms and the per-sample evaluation step,
+shared by training and evaluation."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -9,13 +10,14 @@ from jaxdrive.models import roi
 
 BATCH_KEYS = ("frames", "steer", "command")  # what the device needs of a batch
 LOOK_KEYS = ("look", "has_look")  # and, where the batch has them, the look maps
+CONTROL_KEYS = ("gas", "brake", "speed")  # and the expert's pedals and the measured speed (km/h)
 LOOK_PARTS = ("route_near", "route_far", "route_agent")  # the look map's codes a target is made of
 LOOK_SHAPE = look_codes.SHAPE
 
 
 def device_batch(batch):
     """The arrays of an input-pipeline batch that go to the device."""
-    return {k: batch[k] for k in (*BATCH_KEYS, *LOOK_KEYS) if k in batch}
+    return {k: batch[k] for k in (*BATCH_KEYS, *LOOK_KEYS, *CONTROL_KEYS) if k in batch}
 
 
 def steer_loss(outputs, steer):
@@ -23,10 +25,42 @@ def steer_loss(outputs, steer):
     return jnp.mean((outputs["steer"] - steer) ** 2)
 
 
+def control_terms(config, outputs, batch, spec):
+    """A braking model's terms of the loss: {name: weighted scalar}, empty for the paper's model.
+
+    MSE of the command's throttle and brake against the expert's (gas, brake
+    columns), scaled by config.control_loss.throttle_weight and brake_weight,
+    and of CILRS's speed branch against the measured speed, both in units of
+    spec.speed_scale, scaled by speed_weight. The steer's term stays the
+    paper's, weight 1.
+    """
+    if not spec.brakes:
+        return {}
+    cfg = config.control_loss
+    scale = spec.speed_scale
+    return {
+        "throttle": cfg.throttle_weight * jnp.mean((outputs["throttle"] - batch["gas"]) ** 2),
+        "brake": cfg.brake_weight * jnp.mean((outputs["brake"] - batch["brake"]) ** 2),
+        "speed": cfg.speed_weight * jnp.mean(((outputs["speed_pred"] - batch["speed"]) / scale) ** 2),
+    }
+
+
 def eval_step(predictor, params, batch):
-    """Per-sample squared and absolute steering errors, and head indices: [B] each."""
-    err = predictor.predict(params, batch["frames"], batch["command"])["steer"] - batch["steer"]
-    return {"se": err**2, "ae": jnp.abs(err), "head": commands_lib.command_to_head(batch["command"])}
+    """Per-sample squared and absolute steering errors, and head indices: [B] each.
+
+    A braking model adds the absolute errors of its throttle, brake and speed
+    branch (ae_throttle, ae_brake, ae_speed in km/h).
+    """
+    spec = predictor.spec
+    speed = batch["speed"] if spec.brakes else None
+    out = predictor.predict(params, batch["frames"], batch["command"], speed=speed)
+    err = out["steer"] - batch["steer"]
+    result = {"se": err**2, "ae": jnp.abs(err), "head": commands_lib.command_to_head(batch["command"])}
+    if spec.brakes:
+        result["ae_throttle"] = jnp.abs(out["throttle"] - batch["gas"])
+        result["ae_brake"] = jnp.abs(out["brake"] - batch["brake"])
+        result["ae_speed"] = jnp.abs(out["speed_pred"] - batch["speed"])
+    return result
 
 
 def entropy(alpha):
@@ -144,6 +178,17 @@ def attention_terms(config, outputs, batch=None, spec=None):
         ceiling = cfg.get("entropy_ceiling", 0.0) or None
         terms["entropy_hinge"] = cfg.entropy_weight * entropy_hinge(alpha, cfg.entropy_floor, ceiling)
     return terms
+
+
+def check_control_loss(config):
+    """Raises a one-line ConfigError for a bad config.control_loss value."""
+    cfg = config.get("control_loss")
+    if cfg is None:
+        return
+    for name in ("throttle_weight", "brake_weight", "speed_weight"):
+        value = float(cfg.get(name, 0.0))
+        if not value >= 0:
+            raise errors.ConfigError(f"config.control_loss.{name}={value}: expected a value >= 0")
 
 
 def check_attention_loss(config):

@@ -1,7 +1,7 @@
 """CoRL2017-layout files from the simulator: expert collection and DAgger rounds.
 
     python -m jaxdrive.sim_data --out=DIR --episodes=N [--town=town1] [--weathers=1,3,6,8]
-        [--routes=random|coverage]
+        [--routes=random|coverage] [--traffic=corl2017|regular|dense]
 
 Both write `data_NNNNN.h5` files through `corl2017.write_file` (atomic), so
 they go through the same TFDS build as the CARLA dataset; beside the CARLA
@@ -9,7 +9,8 @@ layout's `rgb` and `targets` each file holds `look`, every frame's
 `sim.look.look_map` (privileged ground truth for an optional attention loss).
 
 Collection (`collect`): the expert drives with CIL noise. routes='random':
-episode i drives a random route with traffic under weather weathers[i % len]
+episode i drives a random route with traffic (CoRL2017's dynamic tasks', or
+a NoCrash level's with its crossing pedestrians) under weather weathers[i % len]
 and writes files i * F .. i * F + F - 1 (F = files_per_episode).
 routes='coverage': one episode of one file per (manoeuvre, weather) of
 `sim.coverage`, every junction turn and corner of the town in each weather;
@@ -41,11 +42,13 @@ from jaxdrive import files, folder_lock
 from jaxdrive.data import corl2017
 from jaxdrive.errors import ConfigError
 from jaxdrive.sim import collect as sim_collect
-from jaxdrive.sim import coverage, dynamics, env, look, scenarios
+from jaxdrive.sim import coverage, dynamics, env, look, nocrash, scenarios
 from jaxdrive.sim import town as town_lib
 from jaxdrive.sim import weather as weather_lib
 
 ROUTES = ("random", "coverage")
+# The random walks' traffic: CoRL2017's dynamic tasks', or a NoCrash level's (`sim.nocrash`).
+TRAFFIC = ("corl2017", "regular", "dense")
 COLLECTION_FILE = "collection.json"  # what a collected folder's files were made with
 
 
@@ -59,15 +62,22 @@ def targets(measurements):
     return out
 
 
-def episode_scenario(town, seed, episode, weathers=weather_lib.TRAIN_WEATHERS, frames=400):
-    """Episode `episode`'s scenario: a random route long enough for `frames` steps, with traffic."""
+def episode_scenario(
+    town, seed, episode, weathers=weather_lib.TRAIN_WEATHERS, frames=400, traffic="corl2017"
+):
+    """Episode `episode`'s scenario: a random route long enough for `frames` steps, with traffic:
+    CoRL2017's dynamic tasks' ('corl2017'), or a NoCrash level's with its crossing pedestrians."""
     weather = weathers[episode % len(weathers)]
     min_length = frames * dynamics.CRUISE_SPEED * dynamics.DT * 1.3 + 30.0
+    if traffic != "corl2017":
+        return nocrash.training_scenario(traffic, town, seed * 1_000_003 + episode, weather, min_length)
     return scenarios.random_scenario(town, seed * 1_000_003 + episode, weather, min_length)
 
 
-def _check(town, weathers, frames_per_file, routes="random"):
+def _check(town, weathers, frames_per_file, routes="random", traffic="corl2017"):
     town_lib.town_id(town)
+    if traffic not in TRAFFIC:
+        raise ValueError(f"traffic={traffic!r}; expected one of {TRAFFIC}")
     weathers = tuple(int(w) for w in weathers)
     for w in weathers:
         weather_lib.index(w)
@@ -87,6 +97,7 @@ def _check_collection(out, made_with):
     record = out / COLLECTION_FILE
     if record.exists():
         before = json.loads(record.read_text())
+        before.setdefault("traffic", "corl2017")  # recorded before the traffic could be chosen
         changed = {k: (before.get(k), v) for k, v in made_with.items() if before.get(k) != v}
         if changed:
             told = "; ".join(f"{k}: {old!r} there, {new!r} asked" for k, (old, new) in changed.items())
@@ -164,15 +175,20 @@ def collect(
     supersample=1,
     routes="random",
     progress=True,
+    traffic="corl2017",
 ):
-    """Writes the expert's files to `out` (module docstring); returns the paths written this run."""
-    weathers = _check(town, weathers, frames_per_file, routes)
+    """Writes the expert's files to `out` (module docstring); returns the paths written this run.
+
+    traffic: the random walks' (`TRAFFIC`); the coverage episodes keep their own.
+    """
+    weathers = _check(town, weathers, frames_per_file, routes, traffic)
     chunk_kw = {"noise_share": float(noise_share), "supersample": supersample}
     made_with = dict(town=town, weathers=list(weathers), seed=int(seed), routes=routes,
                      noise_share=float(noise_share), supersample=int(supersample),
                      frames_per_file=int(frames_per_file),
                      files_per_episode=1 if routes == "coverage" else int(files_per_episode),
                      look_map=look.DEFINITION)  # fmt: skip
+    made_with["traffic"] = "corl2017" if routes == "coverage" else traffic
     _check_collection(Path(out), made_with)
     if routes == "coverage":
         count = len(coverage.manoeuvres(town_lib.get_town(town))) * len(weathers)
@@ -182,17 +198,41 @@ def collect(
     frames = frames_per_file * files_per_episode
 
     def make(i):
-        return episode_scenario(town, seed, i, weathers, frames)
+        return episode_scenario(town, seed, i, weathers, frames, traffic)
 
     return _drive_and_write(out, episodes, make, frames_per_file, files_per_episode, batch_size, seed,
                             "collect", chunk_kw, progress)  # fmt: skip
 
 
-def model_driver(predictor):
-    """driver(params, frames uint8 [B, 88, 200, 3], commands [B]) -> steer [B] of a `models.Predictor`."""
+# A braking model's brake below this is applied as 0: its sigmoid never reaches
+# 0, and a constant light brake would hold the car under its cruise speed.
+BRAKE_DEADBAND = 0.05
 
-    def driver(params, frames, commands):
-        return predictor.predict(params, frames, commands)["steer"]
+
+def model_inputs(predictor, speed):
+    """What a model reads besides the frame and the command, from the car's speed [B] (m/s):
+    predict's keyword arguments (a braking model reads the speed in km/h)."""
+    return {"speed": speed * 3.6} if predictor.spec.brakes else {}
+
+
+def model_drive(predictor, out):
+    """How the car's speed follows a model's outputs `out`: None for the paper's model
+    (it learns the steer only: the speed controller holds the cruise speed, or the
+    expert's target), or, for a braking model, its own throttle and brake
+    (`dynamics.Pedal`)."""
+    if not predictor.spec.brakes:
+        return None
+    brake = jnp.where(out["brake"] < BRAKE_DEADBAND, 0.0, out["brake"])
+    return dynamics.Pedal(out["throttle"], brake)
+
+
+def model_driver(predictor):
+    """driver(params, frames uint8 [B, 88, 200, 3], commands [B], speed [B] m/s) ->
+    (steer [B], `model_drive`) of a `models.Predictor`."""
+
+    def driver(params, frames, commands, speed):
+        out = predictor.predict(params, frames, commands, **model_inputs(predictor, speed))
+        return out["steer"], model_drive(predictor, out)
 
     return driver
 
@@ -212,10 +252,11 @@ def dagger_round(
     batch_size=8,
     routes="random",
     progress=True,
+    traffic="corl2017",
 ):
     """One DAgger round into `out`: the model drives, the expert labels; returns the paths written.
 
-    routes='random': random walks; 'coverage': `episodes` of the town's
+    routes='random': random walks (with `traffic`, as `collect`'s); 'coverage': `episodes` of the town's
     (manoeuvre, weather) episodes of `sim.coverage`, drawn without repeats.
     Both are drawn from (seed, round_index), new every round, so a round
     resumed with the same parameters writes the same files. The
@@ -224,10 +265,12 @@ def dagger_round(
     """
     frames_per_file = min(frames_per_episode, corl2017.FRAMES_PER_FILE)
     files_per_episode = max(1, -(-frames_per_episode // frames_per_file))
-    weathers = _check(town, weathers, frames_per_file, routes)
+    weathers = _check(town, weathers, frames_per_file, routes, traffic)
     round_seed = dagger_seed(seed, round_index)
     frames = frames_per_file * files_per_episode
-    make = functools.partial(episode_scenario, town, round_seed, weathers=weathers, frames=frames)
+    make = functools.partial(
+        episode_scenario, town, round_seed, weathers=weathers, frames=frames, traffic=traffic
+    )
     if routes == "coverage":
         count = len(coverage.manoeuvres(town_lib.get_town(town))) * len(weathers)
         picked = np.random.default_rng(round_seed).permutation(count)[:episodes]
@@ -281,6 +324,7 @@ def _collect_flags(f):
         noise_share=f.noise_share,
         supersample=f.supersample,
         routes=f.routes,
+        traffic=f.traffic,
     )
 
 
@@ -298,6 +342,7 @@ def _define_flags():
     flags.DEFINE_float("noise_share", sim_collect.NOISE_SHARE, "Share of the time with steering noise.")
     flags.DEFINE_integer("supersample", 1, "Rays per pixel side (anti-aliasing).")
     flags.DEFINE_enum("routes", "random", list(ROUTES), "Random walks, or every manoeuvre of the town.")
+    flags.DEFINE_enum("traffic", "corl2017", list(TRAFFIC), "The random walks' traffic (NoCrash's levels).")
 
 
 if __name__ == "__main__":

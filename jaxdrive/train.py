@@ -54,9 +54,13 @@ def train_step(config, state, batch, key):
         frames = augment.augment(step_key, frames)
     dropout_key = jax.random.fold_in(step_key, 1) if state.predictor.spec.top_box_dropout else None
 
+    spec = state.predictor.spec
+    speed = batch["speed"] if spec.brakes else None
+
     def loss_fn(params):
-        outputs = state.predictor.predict(params, frames, batch["command"], dropout_key=dropout_key)
-        terms = losses.attention_terms(config, outputs, batch, state.predictor.spec)
+        outputs = state.predictor.predict(params, frames, batch["command"], dropout_key, speed)
+        terms = losses.attention_terms(config, outputs, batch, spec)
+        terms.update(losses.control_terms(config, outputs, batch, spec))
         steer = losses.steer_loss(outputs, batch["steer"])
         return steer + sum(terms.values()), (outputs, steer, terms)
 

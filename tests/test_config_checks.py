@@ -24,6 +24,8 @@ def _set(config, dotted, value):
         ("lr_schedule", "bogus", "config.lr_schedule='bogus'"),
         ("data.source", "bogus", "config.data.source='bogus'"),
         ("data.sim.routes", "bogus", "config.data.sim.routes='bogus'"),
+        ("data.sim.traffic", "bogus", "config.data.sim.traffic='bogus'"),
+        ("model.controls", "bogus", "config.model.controls='bogus'"),
         ("data.sim.town", "town9", "config.data.sim.town: unknown town 'town9'"),
         ("data.sim.weathers", (1, 2), "config.data.sim.weathers: unknown weather 2"),
         ("data.dataset_name", "Sim/Town1", "dataset name 'Sim/Town1'"),

@@ -198,6 +198,11 @@ class DrivingPolicy:
                 f"{workdir} step {step} is a {self.spec.variant!r} model; "
                 f"the agent conf asks for variant {conf['variant']!r}"
             )
+        if self.spec.brakes:
+            raise CarlaAgentError(
+                f"{workdir} step {step} is a braking model (model.controls={self.spec.controls!r}); "
+                "the CARLA agents drive steering models at CARLA's speed control"
+            )
 
         def policy(params, frame, command):
             out = predictor.predict(params, frame[None], command[None])

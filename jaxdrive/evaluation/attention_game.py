@@ -29,10 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import commands as commands_lib
-from jaxdrive import losses
+from jaxdrive import losses, sim_data
 from jaxdrive.evaluation import attention_measures as am
-from jaxdrive.evaluation import frame_stats, pointing
-from jaxdrive.sim import dynamics, env, render
+from jaxdrive.evaluation import closed_loop, frame_stats, pointing
+from jaxdrive.models import driving_model
+from jaxdrive.sim import env, render
 
 APPROACH_M = (5.0, 40.0)  # claim (b): junction distances along the route that count as an approach
 # Claim (b)'s pass line: the centroid's x correlates with the junction's, and moves with it by at
@@ -45,11 +46,13 @@ SIDES_MIN_FRAMES = 10
 
 
 def model_policy(predictor):
-    """The model as a one-state policy(params, state) -> (steer, target speed), at the cruise speed."""
+    """The model as a one-state policy(params, state) -> (steer, target speed or Pedal), as it drives
+    the closed loop (`closed_loop.model_drive`)."""
 
     def policy(params, state):
-        steer = predictor.predict(params, env.observe(state)[None], state.command[None])["steer"][0]
-        return steer, jnp.asarray(dynamics.CRUISE_SPEED, jnp.float32)
+        inputs = sim_data.model_inputs(predictor, state.speed[None])
+        out = predictor.predict(params, env.observe(state)[None], state.command[None], **inputs)
+        return out["steer"][0], jax.tree.map(lambda x: x[0], closed_loop.model_drive(predictor, out))
 
     return policy
 
@@ -234,7 +237,8 @@ def attention_all(predictor, params, frames, chunk=64):
     @jax.jit
     def run(p, f):
         commands = jnp.full(f.shape[:1], commands_lib.HEAD_TO_COMMAND[0])
-        return {"alpha": predictor.predict(p, f, commands)["attention_all"]}
+        speed = driving_model.explain_speed(predictor.spec, f.shape[0])
+        return {"alpha": predictor.predict(p, f, commands, speed=speed)["attention_all"]}
 
     return frame_stats.in_chunks(run, params, (np.asarray(frames),), chunk)["alpha"]
 

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdrive import parallel
+from jaxdrive import parallel, sim_data
 from jaxdrive.evaluation import suites
 from jaxdrive.sim import dynamics, env, expert
 from jaxdrive.sim import scenarios as sim_scenarios
@@ -28,19 +28,25 @@ from jaxdrive.sim import scenarios as sim_scenarios
 CHUNK = 25
 
 
-def model_policy(predictor):
-    """The learned driver: frame -> `predictor` (3x upsampling, the model) -> the command's steer.
+def model_drive(predictor, out):
+    """`sim_data.model_drive`, or for the paper's model the speed controller's target:
+    10 km/h [B] (the paper learns the steer only)."""
+    drive = sim_data.model_drive(predictor, out)
+    return jnp.full(out["steer"].shape, dynamics.CRUISE_SPEED) if drive is None else drive
 
-    Throttle and brake come from the simulator's speed controller at 10 km/h
-    (the paper learns the steer only). Returns policy(params, states) ->
-    (steer [B], target_speed [B], attention [B, R] or None, frames uint8 [B, 88, 200, 3]).
+
+def model_policy(predictor):
+    """The learned driver: frame -> `predictor` (3x upsampling, the model) -> the command's controls.
+
+    Returns policy(params, states) -> (steer [B], target_speed [B] or a Pedal
+    (`model_drive`), attention [B, R] or None, frames uint8 [B, 88, 200, 3]).
     """
 
     def policy(params, states):
         frames = env.observe_batch(states)
-        out = predictor.predict(params, frames, states.command)
-        target = jnp.full(out["steer"].shape, dynamics.CRUISE_SPEED)
-        return out["steer"], target, out["attention"], frames
+        inputs = sim_data.model_inputs(predictor, states.speed)
+        out = predictor.predict(params, frames, states.command, **inputs)
+        return out["steer"], model_drive(predictor, out), out["attention"], frames
 
     return policy
 

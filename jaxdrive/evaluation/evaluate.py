@@ -24,6 +24,7 @@ from jaxdrive import data_sources, input_pipeline, models
 from jaxdrive import workdir as workdir_lib
 from jaxdrive.evaluation import closed_loop, explain, explain_eval, metrics, restore, suites, viewer
 from jaxdrive.evaluation import offline as offline_lib
+from jaxdrive.models import driving_model
 
 
 def evaluate(
@@ -220,7 +221,8 @@ def _groups_of(ids):
 
 def bare_inference_rate(predictor, params, batch, repeats=3):
     """Images/s of the model alone (upsampling included) at the closed loop's batch size."""
-    fn = jax.jit(lambda p, f, c: predictor.predict(p, f, c)["steer"])
+    speed = driving_model.explain_speed(predictor.spec, batch)
+    fn = jax.jit(lambda p, f, c: predictor.predict(p, f, c, speed=speed)["steer"])
     frames = jnp.zeros((batch, 88, 200, 3), jnp.uint8)
     commands = jnp.full((batch,), 2, jnp.int32)
     fn(params, frames, commands).block_until_ready()

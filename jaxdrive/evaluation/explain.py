@@ -16,7 +16,7 @@ from PIL import Image, ImageColor, ImageDraw
 
 from jaxdrive import commands as commands_lib
 from jaxdrive.data import corl2017
-from jaxdrive.models import roi
+from jaxdrive.models import driving_model, roi
 
 
 def attention_map(alpha, boxes_image, image_hw):
@@ -60,7 +60,8 @@ def explain_frames(predictor, params, frames):
     if predictor.spec.variant == "no_attention":
         raise ValueError("the 'no_attention' variant has no attention to explain")
     commands = np.full((len(frames),), commands_lib.HEAD_TO_COMMAND[0], np.int32)
-    out = predictor(params, np.asarray(frames), commands)
+    speed = driving_model.explain_speed(predictor.spec, len(frames))
+    out = predictor(params, np.asarray(frames), commands, speed=None if speed is None else np.asarray(speed))
     return np.asarray(out["attention_all"]), np.asarray(out["steer_all"])
 
 

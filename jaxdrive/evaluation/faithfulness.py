@@ -74,7 +74,8 @@ def chunk_fn(predictor):
 
     def run(params, frames, random_scores, tie_noise):
         images = predictor.images(frames)
-        terms = driving_model.region_terms(spec, params, images)
+        speed = driving_model.explain_speed(spec, len(frames))
+        terms = driving_model.region_terms(spec, params, images, speed)
         b = images.shape[0]
         steer, alpha = driving_model.steer_from_region_terms(
             spec, params, terms, region_mask=jnp.ones((b, 1, n, r), bool)
@@ -211,4 +212,3 @@ def summarise(results, expert_steer, commands, seed=0):
             g["orders"][name] = entry
         summary[group] = g
     return summary, mean_curves
-

@@ -39,7 +39,7 @@ import numpy as np
 
 from jaxdrive import commands as commands_lib
 from jaxdrive.evaluation import frame_stats, saliency, suites
-from jaxdrive.models import roi
+from jaxdrive.models import driving_model, roi
 from jaxdrive.sim import env, expert, look, render
 from jaxdrive.sim import route as route_lib
 from jaxdrive.sim import scenarios as sim_scenarios
@@ -227,7 +227,8 @@ def _scores_fn(predictor):
         commands = jnp.full(frames.shape[:1], commands_lib.HEAD_TO_COMMAND[0], jnp.int32)
         scores = saliency.box_scores(spec, params, images, means)
         if spec.variant != "no_attention":
-            scores["attention"] = predictor.apply(params, images, commands)["attention_all"]
+            speed = driving_model.explain_speed(spec, images.shape[0])
+            scores["attention"] = predictor.apply(params, images, commands, speed=speed)["attention_all"]
         return scores
 
     return jax.jit(run)

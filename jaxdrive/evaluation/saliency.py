@@ -63,7 +63,8 @@ def grad_cam(spec, params, images):
     features = driving_model.backbone_features(spec, params, images).astype(jnp.float32)
 
     def steer_all(a):
-        return driving_model.apply_from_features(spec, params, a, commands)["steer_all"]
+        speed = driving_model.explain_speed(spec, a.shape[0])
+        return driving_model.apply_from_features(spec, params, a, commands, speed=speed)["steer_all"]
 
     cams = grad_cam_maps(features, _per_head_vjp(steer_all, features))
     return jax.image.resize(cams, (*cams.shape[:2], *spec.image_hw), "bilinear")

@@ -4,6 +4,9 @@ image -> backbone -> RoI max-pool over the fixed grid -> per-command attention
 -> per-command regressor; every head runs for every sample and the command's
 head is selected by a one-hot mask (a masked gather: no lax.switch, no
 lax.cond, no Python branch on data). Only the selected head gets gradient.
+A braking model (`model.controls`, docs/design.md "The braking driver") also
+reads the measured speed into each head after the attention, predicts
+throttle and brake beside the steer, and has CILRS's speed branch.
 """
 
 import dataclasses
@@ -17,6 +20,12 @@ from jaxdrive.models import attention, backbone, heads, layers, roi
 from jaxdrive.ops import conv
 
 VARIANTS = ("attention", "no_attention", "independent_rois")
+# What each head predicts: the paper's steer alone (throttle and brake from the
+# simulator's speed controller), or CIL's steer, throttle and brake from the
+# frame, the command and the measured speed, with CILRS's speed branch.
+CONTROLS = ("steer", "steer_throttle_brake")
+SPEED_SIZES = (128, 128)  # the measured speed's layers (CIL's measurement module)
+SPEED_BRANCH_SIZES = (256, 256)  # the speed branch's layers (CILRS), then 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +45,13 @@ class ModelSpec:
     roi_grad: str = "autodiff"  # the RoI pool's gradient, one of `roi.GRADS`
     attention_temperature: float = 1.0  # alpha = softmax(logits / T); 1 is the paper's
     top_box_dropout: float = 0.0  # training only: chance of removing a head's top box (0: the paper)
+    controls: str = "steer"  # one of CONTROLS
+    speed_scale: float = 40.0  # km/h: the measured and the predicted speed are in this unit
+
+    @property
+    def brakes(self):
+        """The model predicts throttle and brake (and reads the measured speed)."""
+        return self.controls != "steer"
 
     @property
     def num_regions(self):
@@ -82,6 +98,12 @@ def spec_from_config(model_config, measure_conv=True):
             "config.model.attention_temperature and top_box_dropout: the 'no_attention' variant has no "
             "attention; expected 1.0 and 0.0"
         )
+    controls = model_config.get("controls", "steer")
+    if controls not in CONTROLS:
+        raise ValueError(f"config.model.controls={controls!r}: expected one of {CONTROLS}")
+    speed_scale = float(model_config.get("speed_scale", 40.0))
+    if not speed_scale > 0:
+        raise ValueError(f"config.model.speed_scale={speed_scale}: expected a value > 0 (km/h)")
     return ModelSpec(
         variant=variant,
         image_hw=image_hw,
@@ -96,6 +118,8 @@ def spec_from_config(model_config, measure_conv=True):
         roi_grad=roi_grad,
         attention_temperature=temperature,
         top_box_dropout=dropout,
+        controls=controls,
+        speed_scale=speed_scale,
     )
 
 
@@ -105,32 +129,42 @@ def init(spec, key):
     params = {"backbone": backbone.init(k_backbone)}
     if spec.variant == "no_attention":
         h, w = spec.feature_hw
-        head_in = h * w * backbone.OUT_CHANNELS
+        features = head_in = h * w * backbone.OUT_CHANNELS
     else:
-        head_in = spec.region_features
+        features = head_in = spec.region_features
         if spec.variant == "attention":
             params["attention"] = attention.init_joint(k_attention, n, spec.num_regions, spec.region_features)
         else:
             params["attention"] = attention.init_independent(k_attention, n, spec.region_features)
-    params["heads"] = heads.init(k_heads, n, head_in, spec.head_sizes)
+    outputs = 1
+    if spec.brakes:  # keys of their own: the paper's model initialises as it always has
+        k_speed, k_branch = jax.random.split(jax.random.fold_in(key, 1), 2)
+        params["speed_in"] = heads.init_mlp(k_speed, 1, SPEED_SIZES, final_relu=True)
+        params["speed_branch"] = heads.init_mlp(k_branch, features, (*SPEED_BRANCH_SIZES, 1))
+        head_in, outputs = head_in + SPEED_SIZES[-1], 3
+    params["heads"] = heads.init(k_heads, n, head_in, spec.head_sizes, outputs)
     return params
 
 
-def apply(spec, params, images, commands, dropout_key=None):
-    """Steering for each sample's command.
+def apply(spec, params, images, commands, dropout_key=None, speed=None):
+    """Steering (and, for a braking model, throttle and brake) for each sample's command.
 
     Args:
       images: [B, H, W, 3] float in [0, 1], H x W = spec.image_hw.
       commands: [B] CoRL2017 command codes (0/2/3/4/5).
       dropout_key: training only, with spec.top_box_dropout > 0: the key of
         the top-box dropout (`attention.drop_top_box`); None at inference.
+      speed: [B] the measured speed in km/h; a braking model (spec.brakes) reads
+        it, the paper's ignores it.
     Returns a dict:
       steer [B]; steer_all [B, heads];
       attention [B, R] (the command's alpha) and attention_all [B, heads, R],
-      both None for 'no_attention'.
+      both None for 'no_attention';
+      and for a braking model throttle [B], brake [B] in [0, 1], throttle_all
+      and brake_all [B, heads], and speed_pred [B] (km/h: CILRS's speed branch).
     """
     features = backbone_features(spec, params, images)
-    return apply_from_features(spec, params, features, commands, dropout_key=dropout_key)
+    return apply_from_features(spec, params, features, commands, dropout_key=dropout_key, speed=speed)
 
 
 def backbone_features(spec, params, images):
@@ -139,7 +173,7 @@ def backbone_features(spec, params, images):
     return backbone.apply(params["backbone"], images, spec.conv_impl)
 
 
-def apply_with(spec, params, images, commands, attention_override=None, region_mask=None):
+def apply_with(spec, params, images, commands, attention_override=None, region_mask=None, speed=None):
     """`apply` with the attention or the pooled regions changed, for explanations.
 
     region_mask [B, R] scales each pooled region r_i before the attention reads
@@ -148,14 +182,48 @@ def apply_with(spec, params, images, commands, attention_override=None, region_m
     an attention variant. Same outputs as `apply`.
     """
     features = backbone_features(spec, params, images)
-    return apply_from_features(spec, params, features, commands, attention_override, region_mask)
+    return apply_from_features(spec, params, features, commands, attention_override, region_mask, speed=speed)
+
+
+# The measured speed (km/h) a braking model's explanations read it at, on frames
+# that come without one: the data's cruise speed. The attention never reads the
+# speed (it joins the heads' input after the attention), so the attention and
+# its measures are exact; the steer they explain is the steer at this speed.
+EXPLAIN_SPEED = 10.0
+
+
+def explain_speed(spec, batch):
+    """`apply`'s speed for explaining `batch` frames: [batch] at EXPLAIN_SPEED km/h for a
+    braking model, None for the paper's (which reads none)."""
+    return jnp.full((batch,), EXPLAIN_SPEED, jnp.float32) if spec.brakes else None
+
+
+def speed_embedding(spec, params, speed, batch):
+    """The measured speed's layers: [B, 128] for a braking model, else None."""
+    if not spec.brakes:
+        return None
+    if speed is None:
+        raise ValueError(
+            f"config.model.controls={spec.controls!r}: the model reads the measured speed; "
+            "expected speed [B] in km/h"
+        )
+    x = jnp.asarray(speed, jnp.float32).reshape(batch, 1) / spec.speed_scale
+    return heads.apply_mlp(params["speed_in"], x, final_relu=True)
 
 
 def apply_from_features(
-    spec, params, features, commands, attention_override=None, region_mask=None, dropout_key=None
+    spec,
+    params,
+    features,
+    commands,
+    attention_override=None,
+    region_mask=None,
+    dropout_key=None,
+    speed=None,
 ):
     """`apply_with` from the last conv layer's maps [B, H', W', 64] (Grad-CAM's input)."""
     batch = features.shape[0]
+    measured = speed_embedding(spec, params, speed, batch)
     n = commands_lib.NUM_HEADS
     if spec.variant == "no_attention":
         if attention_override is not None or region_mask is not None:
@@ -163,9 +231,11 @@ def apply_from_features(
         flat = features.reshape(batch, 1, -1)
         head_in = jnp.broadcast_to(flat, (batch, n, flat.shape[-1]))
         alpha = None
+        perception = flat[:, 0]
     else:
         pooled = roi.roi_max_pool(features, spec.boxes_feature, spec.pool_size, spec.roi_grad)
         regions = pooled.reshape(batch, spec.num_regions, -1)  # r_i: (bin_h, bin_w, C) flattened
+        perception = jnp.mean(regions, axis=1)  # what the speed branch reads: every region, no command
         if region_mask is not None:
             regions = regions * region_mask.astype(regions.dtype)[..., None]
         if spec.variant == "attention":
@@ -179,10 +249,20 @@ def apply_from_features(
         if attention_override is not None:
             alpha = attention_override.astype(jnp.float32)
             head_in = jnp.einsum("bhr,brf->bhf", alpha.astype(regions.dtype), regions)
-    steer_all = heads.apply(params["heads"], head_in).astype(jnp.float32)  # [B, heads]
+    if measured is not None:
+        measured = jnp.broadcast_to(measured[:, None].astype(head_in.dtype), (batch, n, measured.shape[-1]))
+        head_in = jnp.concatenate([head_in, measured], axis=-1)
+    raw = heads.apply_all(params["heads"], head_in).astype(jnp.float32)  # [B, heads, 1 or 3]
+    steer_all = raw[..., 0]
 
     mask = commands_lib.command_one_hot(commands)  # [B, heads]
     out = {"steer": jnp.sum(steer_all * mask, axis=-1), "steer_all": steer_all}
+    if spec.brakes:
+        for i, name in ((1, "throttle"), (2, "brake")):
+            out[f"{name}_all"] = jax.nn.sigmoid(raw[..., i])
+            out[name] = jnp.sum(out[f"{name}_all"] * mask, axis=-1)
+        branch = heads.apply_mlp(params["speed_branch"], perception.astype(jnp.float32))
+        out["speed_pred"] = branch[:, 0] * spec.speed_scale
     if alpha is None:
         out["attention"] = out["attention_all"] = None
     else:
@@ -191,7 +271,7 @@ def apply_from_features(
     return out
 
 
-def region_terms(spec, params, images):
+def region_terms(spec, params, images, speed=None):
     """Each region's additive share of the attention logits and of the heads' first layer.
 
     Both are linear in the regions: logit_j = sum_i r_i W_a[i, j] + b_a[j] and
@@ -199,7 +279,9 @@ def region_terms(spec, params, images):
     let `steer_from_region_terms` run thousands of masked variants of the
     frame without the backbone or the 48 x 1024 x 48 logit product.
     Returns a dict: regions [B, R, F]; logit_terms [B, heads, R, R] (region i's
-    term in logit j); hidden_terms [B, heads, R, N1] (r_i W_1 per head).
+    term in logit j); hidden_terms [B, heads, R, N1] (r_i W_1 per head);
+    speed_terms [B, heads, N1], the measured speed's share of the first layer
+    (zeros for a model that reads no speed; `speed` as `apply`'s).
     """
     if spec.variant == "no_attention":
         raise ValueError("the 'no_attention' variant has no regions")
@@ -213,8 +295,20 @@ def region_terms(spec, params, images):
     else:
         scores = jnp.einsum("brf,hf->bhr", regions, w[..., 0])
         logit_terms = scores[..., None] * jnp.eye(r, dtype=scores.dtype)
-    hidden_terms = jnp.einsum("brf,hfn->bhrn", regions, params["heads"][0]["w"])
-    return {"regions": regions, "logit_terms": logit_terms, "hidden_terms": hidden_terms}
+    w_1 = params["heads"][0]["w"]
+    f = regions.shape[-1]
+    hidden_terms = jnp.einsum("brf,hfn->bhrn", regions, w_1[:, :f])
+    measured = speed_embedding(spec, params, speed, features.shape[0])
+    if measured is None:
+        speed_terms = jnp.zeros((features.shape[0], *w_1.shape[::2]), jnp.float32)
+    else:
+        speed_terms = jnp.einsum("bm,hmn->bhn", measured.astype(jnp.float32), w_1[:, f:])
+    return {
+        "regions": regions,
+        "logit_terms": logit_terms,
+        "hidden_terms": hidden_terms,
+        "speed_terms": speed_terms,
+    }
 
 
 def steer_from_region_terms(spec, params, terms, region_mask=None, attention_override=None):
@@ -234,7 +328,7 @@ def steer_from_region_terms(spec, params, terms, region_mask=None, attention_ove
     alpha = jax.nn.softmax(logits / spec.attention_temperature, axis=-1)
     if attention_override is not None:
         alpha = attention_override.astype(jnp.float32)
-    first = params["heads"][0]["b"].astype(jnp.float32)
+    first = params["heads"][0]["b"].astype(jnp.float32) + terms["speed_terms"][:, None]
     x = jax.nn.relu(jnp.einsum("bkhr,bhrn->bkhn", alpha * mask, hidden_terms) + first)
     x = x.reshape(batch * shape[1], n, -1)
     for p in params["heads"][1:-1]:

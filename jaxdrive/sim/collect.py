@@ -115,8 +115,13 @@ class Mixing:
     takeover_distance: jax.Array
 
 
-def _step(s, n, key, model_steer, noise_share, mixing):
-    """One step of one episode: the expert's label (always), who drives, and the measurements."""
+def _step(s, n, key, model_steer, noise_share, mixing, model_pedal=None):
+    """One step of one episode: the expert's label (always), who drives, and the measurements.
+
+    model_pedal: a braking model's own throttle and brake (`dynamics.Pedal`),
+    applied where the model drives; None: the speed controller holds the
+    expert's target speed whoever steers.
+    """
     label, target = expert.policy(s)
     n, perturbation, active = noise_step(n, noise_share)
     if model_steer is None:
@@ -133,7 +138,11 @@ def _step(s, n, key, model_steer, noise_share, mixing):
     throttle, brake = dynamics.speed_control(s.speed, target)
     row = frame_measurements(s, label, perturbation, active, throttle, brake)
     row["model_drives"] = model_drives.astype(jnp.float32)
-    return env.step(s, applied, target), n, row
+    if model_pedal is None:
+        return env.step(s, applied, target), n, row
+    throttle = jnp.where(model_drives, model_pedal.throttle, throttle)
+    pedal = dynamics.Pedal(throttle, jnp.where(model_drives, model_pedal.brake, brake))
+    return env.step(s, applied, pedal), n, row
 
 
 @functools.partial(jax.jit, static_argnames=("num_frames", "noise_share", "supersample", "driver"))
@@ -151,7 +160,8 @@ def batch_chunk(
 
     driver=None: the expert drives, with CIL noise (`noise_share`) added to its
     steering. Otherwise (DAgger) driver(params, frames uint8 [B, 88, 200, 3],
-    commands [B]) -> steer [B] is the model, and each step the expert drives
+    commands [B], speed [B] m/s) -> (steer [B], None or a braking model's
+    `dynamics.Pedal` of [B]) is the model, and each step the expert drives
     instead with probability mixing.expert_share, or while the car is more
     than mixing.takeover_distance m off its lane; no noise is added, and
     'steer_noise' records how far the applied steering was from the label.
@@ -170,8 +180,10 @@ def batch_chunk(
         if driver is None:
             s, n, row = jax.vmap(lambda s, n, k: _step(s, n, k, None, noise_share, None))(s, n, keys)
         else:
-            steer = driver(params, frame, s.command)
-            s, n, row = jax.vmap(lambda s, n, k, m: _step(s, n, k, m, noise_share, mixing))(s, n, keys, steer)
+            steer, pedal = driver(params, frame, s.command, s.speed)
+            s, n, row = jax.vmap(lambda s, n, k, m, p: _step(s, n, k, m, noise_share, mixing, p))(
+                s, n, keys, steer, pedal
+            )
         return (s, n), (frame, {**row, "look": look_map})
 
     (states, noises), (rgb, rows) = jax.lax.scan(body, (states, noises), jnp.arange(num_frames))

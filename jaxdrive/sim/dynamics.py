@@ -4,9 +4,13 @@ Steering in [-1, 1] maps linearly to the front wheel angle (MAX_WHEEL_ANGLE at
 |steer| = 1); positive steer turns right, as in CARLA and the CoRL2017 labels.
 Throttle and brake in [0, 1] come from a proportional speed
 controller holding a target speed (CRUISE_SPEED, 10 km/h, by default), as the
-CoRL2017 agents do: only the steering is learned.
+CoRL2017 agents do: only the steering is learned. A braking driver applies
+its own throttle and brake instead: a `Pedal`.
 """
 
+from typing import NamedTuple
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -21,6 +25,13 @@ CRUISE_SPEED = 10.0 / 3.6  # m/s
 MAX_ACCEL = 3.0  # m/s^2 at full throttle
 MAX_DECEL = 8.0  # m/s^2 at full brake
 SPEED_GAIN = 2.0  # 1/s: acceleration asked per m/s of speed error
+
+
+class Pedal(NamedTuple):
+    """Throttle and brake in [0, 1] a driver applies itself, in place of a target speed."""
+
+    throttle: jax.Array
+    brake: jax.Array
 
 
 def speed_control(speed, target_speed):

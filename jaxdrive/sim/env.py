@@ -414,12 +414,17 @@ def step(state, steer, target_speed=dynamics.CRUISE_SPEED):
     """Advances the episode by 0.1 s with the car's steering `steer` in [-1, 1].
 
     target_speed (m/s): what the speed controller holds (10 km/h unless the
-    driver, e.g. the expert, asks to slow down or stop). Once the episode is
-    done (goal reached or timed out) the state no longer changes.
+    driver, e.g. the expert, asks to slow down or stop); or a
+    `dynamics.Pedal`, the throttle and brake a braking driver applies itself
+    (clipped to [0, 1]). Once the episode is done (goal reached or timed out)
+    the state no longer changes.
     """
     sc = state.scenario
     steer = jnp.clip(jnp.asarray(steer, jnp.float32), -1.0, 1.0)
-    throttle, brake = dynamics.speed_control(state.speed, target_speed)
+    if isinstance(target_speed, dynamics.Pedal):
+        throttle, brake = (jnp.clip(jnp.asarray(v, jnp.float32), 0.0, 1.0) for v in target_speed)
+    else:
+        throttle, brake = dynamics.speed_control(state.speed, target_speed)
     position, heading, speed, accel = dynamics.bicycle_step(
         state.position, state.heading, state.speed, steer, throttle, brake
     )
@@ -507,7 +512,7 @@ def observe_batch(states, supersample=1, cull=True):
 
 
 def rollout(policy, state, num_steps, record=lambda s: None):
-    """Runs `num_steps` steps of `policy(state) -> (steer, target_speed)` as one lax.scan.
+    """Runs `num_steps` steps of `policy(state) -> (steer, target_speed or Pedal)` as one lax.scan.
 
     Returns (final state, record(state) after each step, stacked [num_steps, ...]).
     Jit it, vmap it over a batch of states for many episodes.

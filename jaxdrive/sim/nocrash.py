@@ -118,11 +118,13 @@ def routes(town_name, num=NUM_ROUTES):
     raise RuntimeError(f"{town_name}: found only {len(out)} NoCrash routes")
 
 
-def _traffic(town, route, level, index):
-    """(vehicle paths, pedestrian paths, crossing [pedestrians]) of one level's episode."""
+def _traffic(town, route, level, index, training=False):
+    """(vehicle paths, pedestrian paths, crossing [pedestrians]) of one level's episode
+    (with training, of training episode `index`: other draws than the suite's)."""
     vehicles, pedestrians = TRAFFIC[level][town.name]
     crossers = int(round(CROSSING_SHARE * pedestrians))
-    rng = np.random.default_rng([town.spec.seed, _SEED, LEVELS.index(level), index])
+    draw = [town.spec.seed, _SEED, LEVELS.index(level), index] + ([1] if training else [])
+    rng = np.random.default_rng(draw)
     vehicle = traffic.vehicle_paths(
         town, rng, vehicles, avoid=route.xy[:25], length=VEHICLE_PATH, spacing=VEHICLE_SPACING
     )
@@ -150,6 +152,20 @@ def _level_numpy(level, town_name):
             )
         )  # fmt: skip
     return scenarios_lib.stack(out)
+
+
+def training_scenario(level, town_name, seed, weather, min_length):
+    """A random route of at least min_length m (`scenarios.random_route`, seed) with the level's
+    traffic and crossing pedestrians, for training data: numpy leaves. A collision does
+    not end it (the expert's data goes on), and its timeout is the route's CoRL2017 one."""
+    check_level(level)
+    town = town_lib.get_town(town_name)
+    r = scenarios_lib.random_route(town_name, seed, min_length)
+    vehicles, pedestrians, crossing = _traffic(town, r, level, seed, training=True)
+    return scenarios_lib.make_scenario(
+        town_name, r, weather, vehicles, pedestrians, *PADDING[level], crossing=crossing,
+        pedestrians_pass=True,
+    )  # fmt: skip
 
 
 def scenario(level, town, weather, index):
