@@ -54,13 +54,22 @@ def model_flops(spec):
     }
 
 
+TRAIN_KEYS = ("frames", "command", "steer", "look", "has_look")  # what a train step reads of a batch
+
+
 def make_batch(spec, batch_size, seed=0):
+    """Random inputs; a look map per frame, so an experiment with the look loss (`default`) runs
+    its whole step."""
+    from jaxdrive import look_codes
+
     rng = np.random.default_rng(seed)
     return {
         "images": rng.random((batch_size, *spec.image_hw, 3), dtype=np.float32),
         "command": rng.choice(np.asarray([2, 3, 4, 5]), batch_size).astype(np.int32),
         "steer": rng.uniform(-1, 1, batch_size).astype(np.float32),
         "frames": rng.integers(0, 256, (batch_size, 88, 200, 3), dtype=np.uint8),
+        "look": rng.integers(0, len(look_codes.CODES), (batch_size, *look_codes.SHAPE), dtype=np.uint8),
+        "has_look": np.ones(batch_size, bool),
     }
 
 
@@ -109,11 +118,7 @@ class JaxModel:
         # The project's own train_step: stored frames in, upsampled to 264 x 600 inside.
         tstate = train_state.create_train_state(config, jax.random.PRNGKey(config.seed), total_steps)
         self.tstate = tstate
-        self.frames_batch = {
-            "frames": jnp.asarray(batch["frames"]),
-            "command": self.command,
-            "steer": self.steer,
-        }
+        self.frames_batch = {k: jnp.asarray(batch[k]) for k in TRAIN_KEYS}
         self.key = jax.random.PRNGKey(1)
         self.train_step = self._compile(
             "train_step_frames",

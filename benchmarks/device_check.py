@@ -187,7 +187,7 @@ def train_part(experiment, counts, deadline, report):
     config = importlib.import_module(f"experiments.{experiment}").get_config()
     config.batch_size = counts.batch
     batch = bench_model.make_batch(bench_model._spec(config), counts.batch)
-    batch = {k: jnp.asarray(batch[k]) for k in ("frames", "command", "steer")}  # as the pipeline gives
+    batch = {k: jnp.asarray(batch[k]) for k in bench_model.TRAIN_KEYS}  # as the pipeline gives
     report.update(experiment=experiment, image_hw=list(config.model.image_hw), batch=counts.batch)
     # The schedule's whole length (a warm-up schedule needs more than one step); Adam's cost is the same.
     total_steps = max(int(config.num_train_steps), 1)
