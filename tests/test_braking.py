@@ -146,6 +146,7 @@ def test_the_control_terms_are_zero_on_their_own_predictions_and_weighted(brakin
     assert float(terms["throttle"]) > 0 and float(terms["speed"]) > 0
 
 
+@pytest.mark.slow
 def test_training_learns_the_pedals_from_the_measured_speed(braking_config):
     braking_config.learning_rate = 1e-3
     for name in ("throttle_weight", "brake_weight", "speed_weight"):
@@ -196,6 +197,7 @@ def test_a_braking_model_drives_the_closed_loop_with_its_own_pedals(braking_conf
     np.testing.assert_array_equal(states.position, again.position)
 
 
+@pytest.mark.slow
 def test_dagger_applies_the_models_pedals_where_it_drives_and_labels_the_experts(braking_config):
     predictor, params = models.create(braking_config, jax.random.key(0))
     scenario = sim_scenarios.benchmark_scenario("straight", "town1", 1, 0)
