@@ -180,15 +180,20 @@ def attention_terms(config, outputs, batch=None, spec=None):
     return terms
 
 
+def _check_not_negative(cfg, section, names):
+    """A one-line ConfigError for the first of config.<section>.<names> below 0 (absent: 0)."""
+    for name in names:
+        value = float(cfg.get(name, 0.0))
+        if not value >= 0:
+            raise errors.ConfigError(f"config.{section}.{name}={value}: expected a value >= 0")
+
+
 def check_control_loss(config):
     """Raises a one-line ConfigError for a bad config.control_loss value."""
     cfg = config.get("control_loss")
     if cfg is None:
         return
-    for name in ("throttle_weight", "brake_weight", "speed_weight"):
-        value = float(cfg.get(name, 0.0))
-        if not value >= 0:
-            raise errors.ConfigError(f"config.control_loss.{name}={value}: expected a value >= 0")
+    _check_not_negative(cfg, "control_loss", ("throttle_weight", "brake_weight", "speed_weight"))
 
 
 def check_attention_loss(config):
@@ -196,11 +201,9 @@ def check_attention_loss(config):
     cfg = config.get("attention_loss")
     if cfg is None:
         return
-    for name in ("balance_weight", "entropy_weight", "entropy_floor", "entropy_ceiling",
-                 "look_weight", "look_sharpness"):  # fmt: skip
-        value = float(cfg.get(name, 0.0))
-        if not value >= 0:
-            raise errors.ConfigError(f"config.attention_loss.{name}={value}: expected a value >= 0")
+    weights = ("balance_weight", "entropy_weight", "entropy_floor", "entropy_ceiling", "look_weight",
+               "look_sharpness")  # fmt: skip
+    _check_not_negative(cfg, "attention_loss", weights)
     floor, ceiling = float(cfg.get("entropy_floor", 0.0)), float(cfg.get("entropy_ceiling", 0.0))
     if cfg.get("entropy_weight", 0.0) > 0 and not (0 < floor <= 3.9 or ceiling > 0):
         raise errors.ConfigError(
