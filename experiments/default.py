@@ -22,6 +22,10 @@ Deviations from `paper`, each a named field:
                                only. Without it (`no_look`) each head collapses onto
                                one box; with it the heads follow the route into
                                turns (results/default/attention_levers/)
+  model.conv_impl = 'onednn'   oneDNN's convolutions (`make install` builds them; where
+                               it could not, XLA's with a warning): exact to 1e-5, and
+                               on a 2-core AVX2 EPYC x1.22 the train step and x1.19
+                               inference of XLA's (docs/design.md)
 Adam, batch 64, the box grid, the heads and the steering loss are the paper's.
 Data without look maps (CARLA's files) needs look_weight=0 (`no_look`).
 """
@@ -55,4 +59,5 @@ def get_config(arg=None):
     config.max_checkpoints_to_keep = 12
     config.eval_batches = 10
     config.attention_loss.look_weight = 0.1
+    config.model.conv_impl = "onednn"
     return config

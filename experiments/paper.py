@@ -68,17 +68,20 @@ def get_config(arg=None):
     # What each head predicts: 'steer' (the paper: throttle and brake come from
     # the speed controller at the cruise speed) or 'steer_throttle_brake' (CIL's
     # three controls from the frame, the command and the measured speed, with
-    # CILRS's speed branch: the braking driver, docs/design.md).
+    # CILRS's speed branch: the braking driver, docs/design.md; or
+    # 'steer_target_speed', the steer and a target speed for the speed controller).
     c.model.controls = "steer"
     c.model.speed_scale = 40.0  # km/h: the unit of the measured and the predicted speed
 
     # The braking driver's loss terms beside the paper's steer MSE (weight 1):
     # MSE of throttle and brake, and of the speed branch in units of speed_scale.
     # CIL's and CILRS's ratios (0.5 steer, 0.45 throttle, 0.05 brake, 0.05 speed).
+    # controls='steer_target_speed': MSE of the target speed in units of speed_scale.
     c.control_loss = ml_collections.ConfigDict()
     c.control_loss.throttle_weight = 0.9
     c.control_loss.brake_weight = 0.1
     c.control_loss.speed_weight = 0.1
+    c.control_loss.target_speed_weight = 1.0
 
     c.data = ml_collections.ConfigDict()
     # 'corl2017': a folder of CoRL2017 files (corl2017_dir); 'synthetic':

@@ -15,6 +15,8 @@ A batch is a dict of numpy arrays:
   gas, brake float32 [B]           the expert's throttle and brake in [0, 1]
   look    uint8   [B, 22, 50]      the simulator's look map (`jaxdrive.sim.look`), zeros
   has_look bool   [B]              where the source file has none (CARLA's)
+  target_speed float32 [B]         km/h the simulator's expert asked for, 0 and
+  has_target_speed bool [B]        False where the source file has none (CARLA's)
   file    str     [B]              source file name, frame int32 [B]: traceability
 
 Each data folder (`config.data.corl2017_dir`, or the folders given: the
@@ -56,6 +58,8 @@ def _to_batch(records):
         "brake": np.asarray([r["brake"] for r in records], np.float32),
         "look": np.stack([r["look"] for r in records]),
         "has_look": np.asarray([r["has_look"] for r in records], bool),
+        "target_speed": np.asarray([r["target_speed"] for r in records], np.float32),
+        "has_target_speed": np.asarray([r["has_target_speed"] for r in records], bool),
         "file": np.asarray([_text(r["file"]) for r in records]),
         "frame": np.asarray([r["frame_index"] for r in records], np.int32),
     }
@@ -201,6 +205,17 @@ def _check_looks(config, folders, has_look):
         )
 
 
+def _check_target_speeds(config, folders, has_target_speed):
+    """A driver that predicts a target speed needs its labels: a one-line error when no frame has one."""
+    controls = config.get("model", {}).get("controls", "steer")
+    if controls == "steer_target_speed" and not has_target_speed.any():
+        raise ConfigError(
+            f"config.model.controls={controls!r}: no training frame of {', '.join(map(str, folders))} "
+            "has the expert's target speed (the simulator's collector writes it; the CARLA files and "
+            "folders collected before it have none): expected simulator data collected with it"
+        )
+
+
 def dataset_names(name, count):
     """The TFDS config names of an experiment's `count` data folders.
 
@@ -257,6 +272,7 @@ def create_datasets(config, shard_index=0, shard_count=1, folders=None, train_on
             + (f" x {shard_count} processes" if shard_count > 1 else "")
         )
     _check_looks(config, folders, train_index["has_look"][kept])
+    _check_target_speeds(config, folders, train_index["has_target_speed"][kept])
     order = training_order(train_index, kept, seed, data.balance_commands)
     batches = order.batch(global_bs, drop_remainder=True).map(_ReadBatch(source, *rows))
     identity = {

@@ -10,7 +10,8 @@ from jaxdrive.models import roi
 
 BATCH_KEYS = ("frames", "steer", "command")  # what the device needs of a batch
 LOOK_KEYS = ("look", "has_look")  # and, where the batch has them, the look maps
-CONTROL_KEYS = ("gas", "brake", "speed")  # and the expert's pedals and the measured speed (km/h)
+# and the expert's pedals, the measured speed (km/h) and the expert's target speed (km/h)
+CONTROL_KEYS = ("gas", "brake", "speed", "target_speed", "has_target_speed")
 LOOK_PARTS = ("route_near", "route_far", "route_agent")  # the look map's codes a target is made of
 LOOK_SHAPE = look_codes.SHAPE
 
@@ -29,36 +30,48 @@ def control_terms(config, outputs, batch, spec):
     """A braking model's terms of the loss: {name: weighted scalar}, empty for the paper's model.
 
     MSE of the command's throttle and brake against the expert's (gas, brake
-    columns), scaled by config.control_loss.throttle_weight and brake_weight,
-    and of CILRS's speed branch against the measured speed, both in units of
-    spec.speed_scale, scaled by speed_weight. The steer's term stays the
-    paper's, weight 1.
+    columns), scaled by config.control_loss.throttle_weight and brake_weight
+    (or, for controls 'steer_target_speed', of its target speed against the
+    expert's, in units of spec.speed_scale, over the frames that have one,
+    scaled by target_speed_weight), and of CILRS's speed branch against the
+    measured speed in units of spec.speed_scale, scaled by speed_weight. The
+    steer's term stays the paper's, weight 1.
     """
     if not spec.brakes:
         return {}
     cfg = config.control_loss
     scale = spec.speed_scale
-    return {
-        "throttle": cfg.throttle_weight * jnp.mean((outputs["throttle"] - batch["gas"]) ** 2),
-        "brake": cfg.brake_weight * jnp.mean((outputs["brake"] - batch["brake"]) ** 2),
-        "speed": cfg.speed_weight * jnp.mean(((outputs["speed_pred"] - batch["speed"]) / scale) ** 2),
-    }
+    terms = {"speed": cfg.speed_weight * jnp.mean(((outputs["speed_pred"] - batch["speed"]) / scale) ** 2)}
+    if spec.controls == "steer_target_speed":
+        valid = batch["has_target_speed"].astype(jnp.float32)
+        se = ((outputs["target_speed"] - batch["target_speed"]) / scale) ** 2
+        terms["target_speed"] = (
+            cfg.get("target_speed_weight", 1.0) * jnp.sum(se * valid) / jnp.maximum(valid.sum(), 1.0)
+        )
+    else:
+        terms["throttle"] = cfg.throttle_weight * jnp.mean((outputs["throttle"] - batch["gas"]) ** 2)
+        terms["brake"] = cfg.brake_weight * jnp.mean((outputs["brake"] - batch["brake"]) ** 2)
+    return terms
 
 
 def eval_step(predictor, params, batch):
     """Per-sample squared and absolute steering errors, and head indices: [B] each.
 
-    A braking model adds the absolute errors of its throttle, brake and speed
-    branch (ae_throttle, ae_brake, ae_speed in km/h).
+    A braking model adds the absolute errors of its throttle and brake (or its
+    target speed, ae_target_speed in km/h) and of its speed branch (ae_speed in
+    km/h).
     """
     spec = predictor.spec
     speed = batch["speed"] if spec.brakes else None
     out = predictor.predict(params, batch["frames"], batch["command"], speed=speed)
     err = out["steer"] - batch["steer"]
     result = {"se": err**2, "ae": jnp.abs(err), "head": commands_lib.command_to_head(batch["command"])}
-    if spec.brakes:
+    if spec.controls == "steer_throttle_brake":
         result["ae_throttle"] = jnp.abs(out["throttle"] - batch["gas"])
         result["ae_brake"] = jnp.abs(out["brake"] - batch["brake"])
+    if spec.controls == "steer_target_speed":
+        result["ae_target_speed"] = jnp.abs(out["target_speed"] - batch["target_speed"])
+    if spec.brakes:
         result["ae_speed"] = jnp.abs(out["speed_pred"] - batch["speed"])
     return result
 
@@ -193,7 +206,8 @@ def check_control_loss(config):
     cfg = config.get("control_loss")
     if cfg is None:
         return
-    _check_not_negative(cfg, "control_loss", ("throttle_weight", "brake_weight", "speed_weight"))
+    weights = ("throttle_weight", "brake_weight", "speed_weight", "target_speed_weight")
+    _check_not_negative(cfg, "control_loss", weights)
 
 
 def check_attention_loss(config):

@@ -136,12 +136,12 @@ def _drive_and_write(out, episodes, make_scenario, frames_per_file, files_per_ep
         for f in range(files_per_episode):
             states, noises, rgb, rows = sim_collect.batch_chunk(states, noises, frames_per_file, **chunk_kw)
             rgb, rows = np.asarray(rgb), jax.device_get(rows)
-            looks = rows.pop("look")
+            looks, target_speeds = rows.pop("look"), rows.pop("target_speed")
             table = targets(rows)
             for j, i in enumerate(ids):
                 p = path(i, f)
                 if not p.exists():
-                    corl2017.write_file(p, rgb[j], table[j], look=looks[j])
+                    corl2017.write_file(p, rgb[j], table[j], look=looks[j], target_speed=target_speeds[j])
                     written.append(p)
             bar.update(len(ids) * frames_per_file)
     bar.close()
@@ -219,9 +219,12 @@ def model_drive(predictor, out):
     """How the car's speed follows a model's outputs `out`: None for the paper's model
     (it learns the steer only: the speed controller holds the cruise speed, or the
     expert's target), or, for a braking model, its own throttle and brake
-    (`dynamics.Pedal`)."""
+    (`dynamics.Pedal`), or its own target speed [B] (m/s, at least 0) for the
+    speed controller to hold."""
     if not predictor.spec.brakes:
         return None
+    if predictor.spec.controls == "steer_target_speed":
+        return jnp.maximum(out["target_speed"], 0.0) / 3.6
     brake = jnp.where(out["brake"] < BRAKE_DEADBAND, 0.0, out["brake"])
     return dynamics.Pedal(out["throttle"], brake)
 

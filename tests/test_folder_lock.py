@@ -17,6 +17,8 @@ from experiments import smoke
 from jaxdrive import dagger, data_sources, folder_lock, sim_data
 from jaxdrive.data import corl2017, synthetic
 
+VERSION = str(builder_lib.VERSION)
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -172,10 +174,10 @@ def test_a_tfds_build_waits_for_the_build_in_progress(tmp_path):
             assert line or build.poll() is None, build.communicate()
         assert f"waiting for process {os.getpid()} (building dataset corl2017/locked)" in line
         time.sleep(0.5)
-        assert not (config_dir / "1.1.0").exists()  # nothing written while the first holds it
+        assert not (config_dir / VERSION).exists()  # nothing written while the first holds it
     out, err = build.communicate(timeout=240)
     assert build.returncode == 0, err
-    assert (config_dir / "1.1.0" / "dataset_info.json").exists()
+    assert (config_dir / VERSION / "dataset_info.json").exists()
 
 
 def test_a_build_waits_for_the_collection_writing_its_source_folder(tmp_path):
@@ -196,7 +198,7 @@ def test_a_build_waits_for_the_collection_writing_its_source_folder(tmp_path):
         synthetic.write_dataset(manual, num_files=4, frames_per_file=4, seed=1)  # the collection goes on
     out, err = build.communicate(timeout=240)
     assert build.returncode == 0, err
-    manifest = json.loads((data_dir / "corl2017" / "growing" / "1.1.0" / "source_files.json").read_text())
+    manifest = json.loads((data_dir / "corl2017" / "growing" / VERSION / "source_files.json").read_text())
     assert sum(len(files) for files in manifest["splits"].values()) == 4  # all of it, none missed
 
 
@@ -204,12 +206,12 @@ def test_a_killed_builds_incomplete_folder_is_removed_by_the_next_build(tmp_path
     manual = tmp_path / "files"
     synthetic.write_dataset(manual, num_files=3, frames_per_file=4, seed=1)
     config_dir = tmp_path / "tfds" / "corl2017" / "stale"
-    stale = config_dir / "incomplete.K1LL3D_1.1.0"
+    stale = config_dir / f"incomplete.K1LL3D_{VERSION}"
     (stale / "corl2017-train.array_record-00000-of-00001").parent.mkdir(parents=True)
     (stale / "corl2017-train.array_record-00000-of-00001").write_bytes(b"half a shard")
     builder = builder_lib.prepare(manual, tmp_path / "tfds", validation_fraction=0.34, name="stale")
     assert not stale.exists()
-    assert [p.name for p in config_dir.iterdir() if p.is_dir()] == ["1.1.0"]
+    assert [p.name for p in config_dir.iterdir() if p.is_dir()] == [VERSION]
     assert builder.info.splits["train"].num_examples + builder.info.splits["validation"].num_examples == 12
 
 

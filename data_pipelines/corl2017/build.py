@@ -3,7 +3,7 @@
     python -m data_pipelines.corl2017.build --manual_dir=DIR --data_dir=OUT [--name=NAME] [--skip_bad_files]
     make data MANUAL_DIR=DIR DATA_DIR=OUT [ARGS='--name=NAME --skip_bad_files']
 
-The dataset lands in OUT/corl2017/<config>/1.1.0/ (printed at the end, with
+The dataset lands in OUT/corl2017/<config>/<version>/ (printed at the end, with
 how to read it back). The config is `carla`, the default, for the CARLA
 dataset (a folder with SeqTrain/), else --name, else the folder's name plus a
 hash of its real path, so two unnamed sources never share a directory:

@@ -16,7 +16,8 @@ Source (the manual directory) and splits:
 
 One example is one frame: `frame` uint8 [88, 200, 3], the named targets, the
 whole 28-column `targets` row, the simulator's `look` map with `has_look`
-(zeros and False for a file without one, as CARLA's), and `file` /
+and its expert's `target_speed` with `has_target_speed` (zeros and False for
+a file without them, as CARLA's), and `file` /
 `frame_index` to trace it to its source. Every file is validated before anything is written; see `Builder`.
 
 Configs (`config_for`), each in `<data_dir>/corl2017/<config name>/<version>/`:
@@ -55,11 +56,13 @@ from data_pipelines.corl2017 import tfds_patches
 from jaxdrive import errors, folder_lock
 from jaxdrive.data import corl2017
 
-VERSION = tfds.core.Version("1.1.0")
+VERSION = tfds.core.Version("1.2.0")
 RELEASE_NOTES = {
     "1.0.0": "Initial release: one example per frame, all 28 target columns, "
     "file name and frame index; array_record shards.",
     "1.1.0": "The simulator's `look` map per frame (zeros and has_look False where a file has none).",
+    "1.2.0": "The simulator's expert target speed per frame "
+    "(0 and has_target_speed False where a file has none).",
 }
 MANUAL_DOWNLOAD_INSTRUCTIONS = """
 The CoRL2017 imitation-learning dataset (24 GB, CORL2017ImitationLearningData.tar.gz)
@@ -236,6 +239,13 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                         doc="where the scene says to look (jaxdrive.sim.look codes); zeros without has_look",
                     ),
                     "has_look": scalar(np.bool_, "the source file has a look map (the simulator's files)"),
+                    "target_speed": scalar(
+                        np.float32,
+                        "km/h the expert asked its speed controller for; 0 without has_target_speed",
+                    ),
+                    "has_target_speed": scalar(
+                        np.bool_, "the source file has target speeds (the simulator's files)"
+                    ),
                     "file": tfds.features.Text(doc="source file name, e.g. data_00042.h5"),
                     "frame_index": scalar(np.int32, "frame index within the source file"),
                 }
@@ -302,6 +312,10 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             has_look = look is not None
             if look is None:
                 look = np.zeros((len(rgb), *corl2017.LOOK_SHAPE), np.uint8)
+            target_speed = corl2017.read_target_speed(path)
+            has_target_speed = target_speed is not None
+            if target_speed is None:
+                target_speed = np.zeros(len(rgb), np.float32)
             name = Path(path).name
             for i in range(len(rgb)):
                 t = targets[i]
@@ -320,6 +334,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                         "targets": t,
                         "look": look[i],
                         "has_look": has_look,
+                        "target_speed": np.float32(target_speed[i]),
+                        "has_target_speed": has_target_speed,
                         "file": name,
                         "frame_index": np.int32(i),
                     },
@@ -332,18 +348,19 @@ def _write_example_index(path, splits, good):
         kept = [f for f in files if str(f) in good]
         targets = [corl2017.read_targets(f) for f in kept]
         t = np.concatenate(targets) if targets else np.zeros((0, corl2017.NUM_TARGETS), np.float32)
-        looks = [
-            np.full(len(r), corl2017.read_look(f) is not None) for f, r in zip(kept, targets, strict=True)
-        ]
+        fields = [corl2017.optional_fields(f) for f in kept]
         arrays[f"{name}/command"] = t[:, COL["command"]].astype(np.int32)
         arrays[f"{name}/noise"] = t[:, COL["noise"]] != 0
-        arrays[f"{name}/has_look"] = np.concatenate(looks) if looks else np.zeros(0, bool)
+        for field in corl2017.OPTIONAL_FIELDS:  # has_look, has_target_speed: per frame, from its file
+            has = [np.full(len(r), field in h) for r, h in zip(targets, fields, strict=True)]
+            arrays[f"{name}/has_{field}"] = np.concatenate(has) if has else np.zeros(0, bool)
     with open(path, "wb") as f:
         np.savez(f, **arrays)
 
 
 def load_example_index(builder, split):
-    """{'command': int32 [n], 'noise': bool [n], 'has_look': bool [n]}: the examples of `split`, in order."""
+    """{'command': int32 [n], 'noise': bool [n], 'has_look' and 'has_target_speed': bool [n]}: the
+    examples of `split`, in order."""
     path = Path(builder.data_dir) / EXAMPLE_INDEX
     if not path.exists():
         raise FileNotFoundError(f"{path} is missing: rebuild the dataset with this builder")
@@ -352,6 +369,7 @@ def load_example_index(builder, split):
             "command": z[f"{split}/command"],
             "noise": z[f"{split}/noise"],
             "has_look": z[f"{split}/has_look"],
+            "has_target_speed": z[f"{split}/has_target_speed"],
         }
 
 

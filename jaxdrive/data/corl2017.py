@@ -6,6 +6,9 @@ Files are named `data_NNNNN.h5`, each with
 and, in the simulator's files only (the CARLA files have none),
   look:    uint8   [N, 22, 50]      where the scene says to look (`jaxdrive.sim.look`):
                                     codes 0..4 per 4 x 4-pixel cell
+  target_speed: float32 [N]         km/h: the speed the expert asked its speed
+                                    controller for at that frame (a braking
+                                    driver's label, `model.controls`)
 The simulator's collector writes this layout and the TFDS builder reads it.
 """
 
@@ -123,6 +126,7 @@ def validate_file(path):
         except (OSError, ValueError) as e:
             raise CorruptFileError(path, "rgb/targets", f"data unreadable, file truncated? ({e})") from e
     _validate_look(path, n)
+    _validate_target_speed(path, n)
     finite = np.isfinite(t)
     if not finite.all():
         row, col = np.argwhere(~finite)[0]
@@ -157,6 +161,24 @@ def _validate_look(path, n):
         )
 
 
+def _validate_target_speed(path, n):
+    with _open(path) as f:
+        if "target_speed" not in f:
+            return
+        ts = f["target_speed"]
+        if tuple(ts.shape) != (n,) or ts.dtype != np.float32:
+            raise CorruptFileError(path, "target_speed", f"{ts.dtype} {ts.shape}, expected float32 ({n},)")
+        values = ts[()]
+    bad = ~(np.isfinite(values) & (values >= 0))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise CorruptFileError(
+            path,
+            "target_speed",
+            f"{values[i]} at frame {i}; {int(bad.sum())} such values, expected finite km/h >= 0",
+        )
+
+
 def read_file(path, validate=True):
     """Returns (rgb uint8 [N, 88, 200, 3], targets float32 [N, 28]) after validation.
 
@@ -180,10 +202,26 @@ def read_look(path):
         return f["look"][()] if "look" in f else None
 
 
-def write_file(path, rgb, targets, look=None):
+def read_target_speed(path):
+    """The `target_speed` float32 [N] km/h of a file already validated, or None when it has none."""
+    with _open(path) as f:
+        return f["target_speed"][()] if "target_speed" in f else None
+
+
+OPTIONAL_FIELDS = ("look", "target_speed")  # the simulator's datasets beside rgb and targets
+
+
+def optional_fields(path):
+    """The set of OPTIONAL_FIELDS a file holds, read from its index alone (no data read)."""
+    with _open(path) as f:
+        return {name for name in OPTIONAL_FIELDS if name in f}
+
+
+def write_file(path, rgb, targets, look=None, target_speed=None):
     """Writes one file atomically (temporary name, then rename): never a half file.
 
-    look: uint8 [N, 22, 50] or None (the CARLA layout has no `look`).
+    look: uint8 [N, 22, 50] or None (the CARLA layout has no `look`);
+    target_speed: [N] km/h or None (nor a `target_speed`).
     """
     rgb = np.asarray(rgb)
     targets = np.asarray(targets, dtype=np.float32)
@@ -191,6 +229,14 @@ def write_file(path, rgb, targets, look=None):
         np.shape(look) != (rgb.shape[0], *LOOK_SHAPE) or np.asarray(look).dtype != np.uint8
     ):
         raise ValueError(f"look: got {np.asarray(look).dtype} {np.shape(look)}, expected uint8 (N, 22, 50)")
+    if target_speed is not None:
+        target_speed = np.asarray(target_speed, np.float32)
+        if target_speed.shape != (rgb.shape[0],) or not np.all(
+            np.isfinite(target_speed) & (target_speed >= 0)
+        ):
+            raise ValueError(
+                f"target_speed: got {target_speed.shape}, expected ({rgb.shape[0]},) finite km/h >= 0"
+            )
     if rgb.dtype != np.uint8 or rgb.ndim != 4 or rgb.shape[1:] != FRAME_SHAPE:
         raise ValueError(f"rgb: got {rgb.dtype} {rgb.shape}, expected uint8 (N, 88, 200, 3)")
     if targets.shape != (rgb.shape[0], NUM_TARGETS):
@@ -207,6 +253,8 @@ def write_file(path, rgb, targets, look=None):
             f.create_dataset("targets", data=targets)
             if look is not None:
                 f.create_dataset("look", data=look)
+            if target_speed is not None:
+                f.create_dataset("target_speed", data=target_speed)
         os.replace(tmp, path)
     except OSError as e:
         Path(tmp).unlink(missing_ok=True)

@@ -33,7 +33,7 @@ from jaxdrive import losses, sim_data
 from jaxdrive.evaluation import attention_measures as am
 from jaxdrive.evaluation import closed_loop, frame_stats, pointing
 from jaxdrive.models import driving_model
-from jaxdrive.sim import env, render
+from jaxdrive.sim import dynamics, env, render
 
 APPROACH_M = (5.0, 40.0)  # claim (b): junction distances along the route that count as an approach
 # Claim (b)'s pass line: the centroid's x correlates with the junction's, and moves with it by at
@@ -201,6 +201,81 @@ def drive_report(alpha_all, data, spec):
     return {"frames": int(len(head)), "heads": heads, "claims": claims(alpha_all, data, spec)}
 
 
+# A frame where a braking model's target speed is under this share of the cruise
+# speed (or its brake is past sim_data.BRAKE_DEADBAND) is one where it slows down.
+SLOW_SHARE = 0.5
+BRAKING_RATIO = 3.0  # the pass line: the mass on the road user at least this many times chance
+
+
+def braking_frames(predictor, params, data, chunk=64):
+    """bool [N]: the drive frames `data` where a braking model slows down, reading each frame's
+    command and measured speed: its brake past the deadband, or its target speed under
+    SLOW_SHARE of the cruise speed."""
+
+    @jax.jit
+    def run(p, frames, commands, speed):
+        drive = sim_data.model_drive(predictor, predictor.predict(p, frames, commands, speed=speed))
+        if isinstance(drive, dynamics.Pedal):  # its brake, 0 under the deadband
+            return {"slows": drive.brake > 0}
+        return {"slows": drive < SLOW_SHARE * dynamics.CRUISE_SPEED}  # m/s
+
+    arrays = (np.asarray(data["frame"]), np.asarray(data["command"]), np.asarray(data["speed"], np.float32))
+    if len(arrays[0]) == 0:
+        return np.zeros(0, bool)
+    return frame_stats.in_chunks(run, params, arrays, chunk)["slows"]
+
+
+def _agent_mass(alpha, share):
+    mass, chance = (alpha * share).sum(-1), share.mean(-1)
+    best = int(share.mean(0).argmax())
+    return {
+        "frames": int(len(share)),
+        "mass": am.mean_ci(mass),
+        "chance": am.mean_ci(chance),
+        "best_constant_box": best,
+        "best_constant": am.mean_ci(share[:, best]),
+        "times_chance": float(mass.mean() / max(chance.mean(), 1e-12)),
+    }
+
+
+def braking_report(alpha_all, data, spec, slows):
+    """Where the attention lies when a braking model slows down for the road user on its route.
+
+    The frames: those where the model slows (`braking_frames`) and the road user
+    on the route is in view (`pointing.targets`' route_agent, at least
+    MIN_TARGET_PIXELS pixels), each read by its own command's head. A box's
+    share is the fraction of its pixels that are that road user's; the mass is
+    sum_r alpha_r share_r, the share of the attention on the road user's pixels
+    when each box's weight spreads evenly over its pixels. Chance is uniform
+    attention's (the mean share), the best constant box the one box whose
+    share is highest over the same frames. The frames with the road user in
+    view where the model does not slow are measured beside them.
+    """
+    agent = pointing.targets(data["classes"], data["agent_classes"])["route_agent"]
+    valid = agent.sum((1, 2)) >= pointing.MIN_TARGET_PIXELS
+    slows = np.asarray(slows, bool)
+    cover = pointing.frame_boxes(spec).astype(np.float32)
+    head = _own_heads(data["command"])
+    report = {
+        "slowing_frames": int(slows.sum()),
+        "route_agent_frames": int(valid.sum()),
+        "pass_times_chance": BRAKING_RATIO,
+    }
+    for name, keep in (("slowing", slows & valid), ("not_slowing", ~slows & valid)):
+        if not keep.any():
+            report[name] = {"frames": 0}
+            continue
+        share = np.einsum("nhw,rhw->nr", agent[keep].astype(np.float32), cover) / cover.sum((1, 2))[None]
+        report[name] = _agent_mass(np.asarray(alpha_all, np.float64)[keep, head[keep]], share)
+    s = report["slowing"]
+    report["passes"] = bool(
+        s["frames"] > 0
+        and s["mass"]["mean"] >= BRAKING_RATIO * s["chance"]["mean"]
+        and s["mass"]["mean"] > s["best_constant"]["mean"]
+    )
+    return report
+
+
 def look_target_report(data, spec, cfg):
     """The look loss's target (`losses.look_target`, config.attention_loss `cfg`) scored as if it
     were every head's attention, on drive frames `data`: what a model that learnt it exactly would
@@ -254,6 +329,7 @@ def evaluate(
     driven here); own_drives: also let the model drive the same episodes.
     look: the run's config.attention_loss when it trained with the look loss:
     its target's own measures on the expert's drives go in "look_target".
+    A braking model's drives add "braking" (`braking_report`).
     """
     spec = predictor.spec
     report = {"seed": seed}
@@ -263,8 +339,12 @@ def evaluate(
     if own_drives:
         drives["own_drives"] = pointing.game_frames(frames, seed, model_policy(predictor), params)
     for name, (data, ids) in drives.items():
-        report[name] = drive_report(attention_all(predictor, params, data["frame"]), data, spec)
+        alpha = attention_all(predictor, params, data["frame"])
+        report[name] = drive_report(alpha, data, spec)
         report[name]["episodes"] = [list(e) for e in ids]
+        if spec.brakes:
+            slows = braking_frames(predictor, params, data)
+            report[name]["braking"] = braking_report(alpha, data, spec, slows)
     if look is not None:
         report["look_target"] = look_target_report(drives["expert_drives"][0], spec, look)
     return report

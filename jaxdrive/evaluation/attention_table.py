@@ -199,7 +199,32 @@ def markdown(report):
         ]
         if "claims" in report[part]:
             lines += ["The paper's claims:", "", *_claim_rows(report[part]["claims"]), ""]
+        if "braking" in report[part]:
+            lines += [*_braking_rows(report[part]["braking"]), ""]
     return lines
+
+
+def _braking_rows(b):
+    """The braking model's attention on the road user it slows for (`attention_game.braking_report`)."""
+    rows = [
+        f"When the model slows down ({b['slowing_frames']} frames; the road user on the route is in view "
+        f"in {b['route_agent_frames']}), the share of its head's attention on that road user's pixels "
+        f"(pass: at least {b['pass_times_chance']:g}x chance and above the best constant box; "
+        f"passes: {b['passes']}):",
+        "",
+        "| road user in view, and | frames | attention mass | chance | best constant box | x chance |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, title in (("slowing", "the model slows"), ("not_slowing", "it does not")):
+        e = b[name]
+        if not e.get("frames"):
+            rows.append(f"| {title} | 0 | - | - | - | - |")
+            continue
+        rows.append(
+            f"| {title} | {e['frames']} | {_ci(e['mass'], 3)} | {_ci(e['chance'], 3)} | "
+            f"box {e['best_constant_box']} {_ci(e['best_constant'], 3)} | {e['times_chance']:.1f} |"
+        )
+    return rows
 
 
 def main(argv):

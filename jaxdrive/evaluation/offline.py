@@ -23,7 +23,7 @@ def evaluate_offline(eval_fn, params, batches, max_batches=-1):
             break
         out = jax.device_get(eval_fn(params, losses.device_batch(batch)))
         se.append(out["se"]), ae.append(out["ae"]), head.append(out["head"])
-        for name in ("ae_throttle", "ae_brake", "ae_speed"):
+        for name in ("ae_throttle", "ae_brake", "ae_target_speed", "ae_speed"):
             if name in out:
                 controls.setdefault(name, []).append(out[name])
     if not se:

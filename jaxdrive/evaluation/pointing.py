@@ -136,6 +136,7 @@ def sample(state):
         "classes": classes[0],
         "agent_classes": classes[1],
         "command": state.command,
+        "speed": state.speed * 3.6,  # km/h, what a braking model reads
         "expert_steer": expert.policy(state)[0],
         "done": state.done,
         "look": look.look_map(state),
@@ -176,7 +177,8 @@ def drive_frames(ids, samples, every=EVERY, seed=0, policy=None, params=None):
     `attention_game.model_policy` lets the model drive). Returns a dict of
     NumPy arrays: frame uint8 [N, 88, 200, 3]; classes and agent_classes
     uint8 [N, 88, 200] (render.CLASSES; agent_classes with the route agent as
-    the only road user); command int32 [N]; expert_steer float32 [N] (the
+    the only road user); command int32 [N]; speed float32 [N] (km/h);
+    expert_steer float32 [N] (the
     expert's steer in that state, the label); and `junction_truth`'s keys.
     Frames of finished episodes are dropped.
     """

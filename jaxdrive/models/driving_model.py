@@ -6,7 +6,8 @@ head is selected by a one-hot mask (a masked gather: no lax.switch, no
 lax.cond, no Python branch on data). Only the selected head gets gradient.
 A braking model (`model.controls`, docs/design.md "The braking driver") also
 reads the measured speed into each head after the attention, predicts
-throttle and brake beside the steer, and has CILRS's speed branch.
+throttle and brake (or a target speed) beside the steer, and has CILRS's
+speed branch.
 """
 
 import dataclasses
@@ -22,8 +23,9 @@ from jaxdrive.ops import conv
 VARIANTS = ("attention", "no_attention", "independent_rois")
 # What each head predicts: the paper's steer alone (throttle and brake from the
 # simulator's speed controller), or CIL's steer, throttle and brake from the
-# frame, the command and the measured speed, with CILRS's speed branch.
-CONTROLS = ("steer", "steer_throttle_brake")
+# frame, the command and the measured speed, with CILRS's speed branch; or the
+# steer and a target speed (km/h) for the simulator's speed controller to hold.
+CONTROLS = ("steer", "steer_throttle_brake", "steer_target_speed")
 SPEED_SIZES = (128, 128)  # the measured speed's layers (CIL's measurement module)
 SPEED_BRANCH_SIZES = (256, 256)  # the speed branch's layers (CILRS), then 1
 
@@ -50,8 +52,13 @@ class ModelSpec:
 
     @property
     def brakes(self):
-        """The model predicts throttle and brake (and reads the measured speed)."""
+        """The model controls its speed (throttle and brake, or a target speed); it reads the speed."""
         return self.controls != "steer"
+
+    @property
+    def outputs(self):
+        """Each head's outputs: 1 (steer), 3 (and throttle, brake) or 2 (and a target speed)."""
+        return {"steer": 1, "steer_throttle_brake": 3, "steer_target_speed": 2}[self.controls]
 
     @property
     def num_regions(self):
@@ -136,13 +143,12 @@ def init(spec, key):
             params["attention"] = attention.init_joint(k_attention, n, spec.num_regions, spec.region_features)
         else:
             params["attention"] = attention.init_independent(k_attention, n, spec.region_features)
-    outputs = 1
     if spec.brakes:  # keys of their own: the paper's model initialises as it always has
         k_speed, k_branch = jax.random.split(jax.random.fold_in(key, 1), 2)
         params["speed_in"] = heads.init_mlp(k_speed, 1, SPEED_SIZES, final_relu=True)
         params["speed_branch"] = heads.init_mlp(k_branch, features, (*SPEED_BRANCH_SIZES, 1))
-        head_in, outputs = head_in + SPEED_SIZES[-1], 3
-    params["heads"] = heads.init(k_heads, n, head_in, spec.head_sizes, outputs)
+        head_in = head_in + SPEED_SIZES[-1]
+    params["heads"] = heads.init(k_heads, n, head_in, spec.head_sizes, spec.outputs)
     return params
 
 
@@ -257,10 +263,14 @@ def apply_from_features(
 
     mask = commands_lib.command_one_hot(commands)  # [B, heads]
     out = {"steer": jnp.sum(steer_all * mask, axis=-1), "steer_all": steer_all}
-    if spec.brakes:
+    if spec.controls == "steer_throttle_brake":
         for i, name in ((1, "throttle"), (2, "brake")):
             out[f"{name}_all"] = jax.nn.sigmoid(raw[..., i])
             out[name] = jnp.sum(out[f"{name}_all"] * mask, axis=-1)
+    elif spec.controls == "steer_target_speed":
+        out["target_speed_all"] = raw[..., 1] * spec.speed_scale  # km/h, linear (the closed loop clips at 0)
+        out["target_speed"] = jnp.sum(out["target_speed_all"] * mask, axis=-1)
+    if spec.brakes:
         branch = heads.apply_mlp(params["speed_branch"], perception.astype(jnp.float32))
         out["speed_pred"] = branch[:, 0] * spec.speed_scale
     if alpha is None:

@@ -119,8 +119,10 @@ def _step(s, n, key, model_steer, noise_share, mixing, model_pedal=None):
     """One step of one episode: the expert's label (always), who drives, and the measurements.
 
     model_pedal: a braking model's own throttle and brake (`dynamics.Pedal`),
-    applied where the model drives; None: the speed controller holds the
-    expert's target speed whoever steers.
+    or its own target speed (m/s, held by the speed controller), applied
+    where the model drives; None: the speed controller holds the expert's
+    target speed whoever steers. The row's 'target_speed' (km/h) is always
+    the expert's.
     """
     label, target = expert.policy(s)
     n, perturbation, active = noise_step(n, noise_share)
@@ -138,8 +140,11 @@ def _step(s, n, key, model_steer, noise_share, mixing, model_pedal=None):
     throttle, brake = dynamics.speed_control(s.speed, target)
     row = frame_measurements(s, label, perturbation, active, throttle, brake)
     row["model_drives"] = model_drives.astype(jnp.float32)
+    row["target_speed"] = target * 3.6  # km/h: the expert's, whoever drives
     if model_pedal is None:
         return env.step(s, applied, target), n, row
+    if not isinstance(model_pedal, dynamics.Pedal):  # a model's own target speed (m/s)
+        return env.step(s, applied, jnp.where(model_drives, model_pedal, target)), n, row
     throttle = jnp.where(model_drives, model_pedal.throttle, throttle)
     pedal = dynamics.Pedal(throttle, jnp.where(model_drives, model_pedal.brake, brake))
     return env.step(s, applied, pedal), n, row
@@ -160,14 +165,15 @@ def batch_chunk(
 
     driver=None: the expert drives, with CIL noise (`noise_share`) added to its
     steering. Otherwise (DAgger) driver(params, frames uint8 [B, 88, 200, 3],
-    commands [B], speed [B] m/s) -> (steer [B], None or a braking model's
-    `dynamics.Pedal` of [B]) is the model, and each step the expert drives
+    commands [B], speed [B] m/s) -> (steer [B], None, or a braking model's
+    `dynamics.Pedal` of [B] or target speed [B] m/s) is the model, and each step the expert drives
     instead with probability mixing.expert_share, or while the car is more
     than mixing.takeover_distance m off its lane; no noise is added, and
     'steer_noise' records how far the applied steering was from the label.
 
     Returns (states, noises, rgb uint8 [B, T, 88, 200, 3], measurements: name ->
-    float32 [B, T], `frame_measurements`' names plus 'model_drives', and 'look':
+    float32 [B, T], `frame_measurements`' names plus 'model_drives' and
+    'target_speed' (the expert's, km/h), and 'look':
     uint8 [B, T, 22, 50], each frame's `look.look_map`); frames are rendered by
     `env.observe_batch` (faster on CPU than a vmap).
     """

@@ -51,7 +51,7 @@ def test_builds_on_first_use_and_batch_layout(source):
     src, data_dir = source
     ds = input_pipeline.create_datasets(_config(src, data_dir))
     assert (ds.train_size, ds.validation_size, ds.steps_per_epoch) == (36, 12, 4)
-    assert list(Path(data_dir).glob("corl2017/*/1.1.0/dataset_info.json"))
+    assert list(Path(data_dir).glob(f"corl2017/*/{corl2017_tfds.Builder.VERSION}/dataset_info.json"))
     batch = next(ds.train)
     assert batch["frames"].shape == (8, 88, 200, 3) and batch["frames"].dtype == np.uint8
     for key, dtype in (
