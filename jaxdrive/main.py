@@ -72,7 +72,9 @@ def main(argv, config_overrides=None):
         train.train_and_evaluate(config, FLAGS.workdir)
     elif FLAGS.expert:
         out_dir = workdir_lib.eval_dir(FLAGS.workdir, f"{suite['suite']}_expert")
-        expert = {k: v for k, v in suite.items() if k != "faithfulness_frames"}
+        if suite["precision"] != "float32":
+            raise app.UsageError("--precision: the expert has no network to run in bfloat16")
+        expert = {k: v for k, v in suite.items() if k not in ("faithfulness_frames", "precision")}
         evaluate.evaluate_expert(out_dir, batch_episodes=FLAGS.batch_episodes, **expert)
     else:
         evaluate.evaluate(

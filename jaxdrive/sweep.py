@@ -115,14 +115,17 @@ def _evaluate(tag, workdir, record, eval_kwargs):
 
 def main(argv):
     del argv
-    from absl import flags
+    from absl import app, flags
 
     from jaxdrive import report
     from jaxdrive.evaluation import evaluate
 
     f = flags.FLAGS
     shard, overrides = parse_shard(f.shard), configs.parse_assignments(f.set)
-    run_sweep(f.sweep, f.root, overrides, evaluate.flag_kwargs(), shard, f.train_only, f.runs)
+    eval_kwargs = evaluate.flag_kwargs()
+    if eval_kwargs.pop("precision") != "float32":  # run.json records a suite as driven, not how
+        raise app.UsageError("--precision=bfloat16 is for `make eval` of one run; a sweep drives float32")
+    run_sweep(f.sweep, f.root, overrides, eval_kwargs, shard, f.train_only, f.runs)
     if shard[0] == 0 and not f.train_only:
         print(f"Report: {report.write_report(f.sweep, f.root, f.suite, f.seed)}")
 

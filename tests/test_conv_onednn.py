@@ -200,6 +200,17 @@ def test_missing_library_falls_back_to_xla(tmp_path, monkeypatch, caplog):
         conv.conv(params, x, 1, "onednn")
 
 
+def test_the_default_runs_onednn_where_built_and_the_paper_xla(tmp_path, monkeypatch):
+    from experiments import default, paper
+    from jaxdrive.models import driving_model
+
+    assert driving_model.spec_from_config(paper.get_config().model).conv_impl == ("xla",) * 5
+    want = ("onednn",) * 5 if onednn.available() else ("xla",) * 5
+    assert driving_model.spec_from_config(default.get_config().model).conv_impl == want
+    monkeypatch.setenv(onednn.LIBRARY_ENV, str(tmp_path / "missing.so"))  # a machine without the build
+    assert driving_model.spec_from_config(default.get_config().model).conv_impl == ("xla",) * 5
+
+
 def test_a_file_that_is_not_the_library_does_not_load(tmp_path):
     bad = tmp_path / "bad.so"
     bad.write_text("not a shared object")
@@ -252,3 +263,35 @@ def test_the_bf16_probe_tells_the_truth():
     else:
         with pytest.raises(jax.errors.JaxRuntimeError, match="could not create a primitive"):
             jax.block_until_ready(run(params, x))
+
+
+@needs_bf16
+def test_the_closed_loops_bf16_precision_runs_every_conv_on_onednn_bf16_and_steers_alike(smoke_config):
+    from jaxdrive import models
+    from jaxdrive.evaluation import evaluate
+    from jaxdrive.models import driving_model
+
+    predictor = models.Predictor(driving_model.spec_from_config(smoke_config.model))
+    assert evaluate.with_precision(predictor, "float32") is predictor
+    bf16 = evaluate.with_precision(predictor, "bfloat16")
+    assert bf16.spec.conv_impl == ("onednn_bf16",) * len(backbone.LAYERS)
+    params = driving_model.init(predictor.spec, jax.random.PRNGKey(0))
+    frames = jax.random.randint(jax.random.PRNGKey(1), (4, 88, 200, 3), 0, 256).astype(jnp.uint8)
+    commands = jnp.asarray([2, 3, 4, 5])
+    want, got = predictor(params, frames, commands), bf16(params, frames, commands)
+    assert _relative(got["steer"], want["steer"]) < 5e-2
+    assert not np.array_equal(np.asarray(got["steer"]), np.asarray(want["steer"]))  # it did run bf16
+    with pytest.raises(ValueError, match="expected one of float32, bfloat16"):
+        evaluate.with_precision(predictor, "float16")
+
+
+@needs_library
+def test_bf16_precision_where_onednn_has_no_bf16_kernels_is_an_error_naming_why(smoke_config, monkeypatch):
+    from jaxdrive import models
+    from jaxdrive.evaluation import evaluate
+    from jaxdrive.models import driving_model
+
+    monkeypatch.setattr(onednn, "bf16_status", lambda: (False, "no bf16 kernels for this CPU"))
+    predictor = models.Predictor(driving_model.spec_from_config(smoke_config.model))
+    with pytest.raises(ValueError, match="no bf16 kernels for this CPU"):
+        evaluate.with_precision(predictor, "bfloat16")

@@ -188,6 +188,17 @@ def test_make_eval_on_the_smoke_checkpoint_writes_all_results(tmp_path):
     assert len(results["episodes"]) == 4 and results["step"] == 12
     assert "Training conditions" in (out / "results.md").read_text()
     assert list(out.glob("explanations/*.gif"))
+    from jaxdrive.ops import onednn
+
+    if onednn.bf16_available():  # the bf16 closed loop: its own folder, every episode driven again
+        args = "ARGS=--precision=bfloat16 --faithfulness=0 --gifs=0"
+        run = subprocess.run(
+            ["make", "eval", f"WORKDIR={workdir}", "SUITE=smoke", args], capture_output=True, text=True, cwd=ROOT
+        )
+        assert run.returncode == 0, run.stderr[-3000:]
+        bf16 = json.loads((workdir / "eval" / "smoke_bf16" / "results.json").read_text())
+        assert bf16["precision"] == "bfloat16" and len(bf16["episodes"]) == 4
+        assert json.loads((out / "results.json").read_text())["precision"] == "float32"
 
 
 def test_example_episodes_are_a_success_and_a_failure_per_task_shortest_first():

@@ -4,12 +4,15 @@
       [--tasks=straight,one_turn] [--towns=town1] [--weathers=1,3] [--episodes=5]
   python -m jaxdrive.main --mode=eval --workdir=DIR --suite=random --seed=S --episodes=N
 
-Writes DIR/eval/<suite>/results.{json,csv,md}, offline.json and explanations/.
+Writes DIR/eval/<suite>/results.{json,csv,md}, offline.json and explanations/
+(--precision=bfloat16: DIR/eval/<suite>_bf16/, the convolutions on oneDNN's
+bf16 kernels, `with_precision`).
 Episodes already in results.json are kept and not driven again, so a suite
 can be run in parts (filters) and resumed; the parts merge. results.json is
 rewritten as episodes finish, so an interrupted run resumes where it stopped.
 """
 
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -24,7 +27,13 @@ from jaxdrive import data_sources, input_pipeline, models
 from jaxdrive import workdir as workdir_lib
 from jaxdrive.evaluation import closed_loop, explain, explain_eval, metrics, restore, suites, viewer
 from jaxdrive.evaluation import offline as offline_lib
-from jaxdrive.models import driving_model
+from jaxdrive.models import backbone, driving_model
+from jaxdrive.ops import onednn
+
+# The closed loop's arithmetic: 'float32', as the model trained, or 'bfloat16',
+# its convolutions on oneDNN's bf16 kernels (`with_precision`).
+PRECISIONS = ("float32", "bfloat16")
+BF16_SUFFIX = "_bf16"  # eval/<suite>_bf16: a bf16 run's results, never merged with fp32's
 
 
 def evaluate(
@@ -42,15 +51,20 @@ def evaluate(
     out_dir=None,
     seed=0,
     faithfulness_frames=0,
+    precision="float32",
 ):
     """Evaluates the checkpoint of `workdir`; returns the results summary.
 
     seed: draws the routes of suite `random` (the other suites are fixed).
     faithfulness_frames: validation frames for `explain_eval` (0: not run).
+    precision: one of PRECISIONS (`with_precision`); 'bfloat16' writes to
+    eval/<suite>_bf16 and borrows no fp32 episode.
     """
     config, predictor, params, step = restore.load_model(workdir, step, fallback=fallback)
-    out_dir_given = out_dir is not None
-    out_dir = Path(out_dir or workdir_lib.eval_dir(workdir, suite))
+    predictor = with_precision(predictor, precision)
+    bf16 = precision == "bfloat16"
+    out_dir_given = out_dir is not None or bf16
+    out_dir = Path(out_dir or workdir_lib.eval_dir(workdir, suite + (BF16_SUFFIX if bf16 else "")))
     out_dir.mkdir(parents=True, exist_ok=True)
     spec = predictor.spec
     print(f"Evaluating {workdir} step {step} ({spec.variant}) on suite '{suite}' -> {out_dir}")
@@ -74,6 +88,7 @@ def evaluate(
         "workdir": str(workdir),
         "experiment": config.get("name", spec.variant),
         "device": str(jax.devices()[0].device_kind),
+        "precision": precision,
     }
 
     def save(new):
@@ -138,6 +153,26 @@ def evaluate_expert(out_dir, suite="corl2017", tasks=None, towns=None, weathers=
     summary = metrics.write_results(results, out_dir, "expert", suite, extra)
     print((Path(out_dir) / "results.md").read_text())
     return summary
+
+
+def with_precision(predictor, precision):
+    """`predictor` whose closed loop runs at `precision` (one of PRECISIONS).
+
+    'float32' is the model as trained. 'bfloat16' runs every convolution on
+    oneDNN's bf16 kernels (conv_impl 'onednn_bf16': the frame's activations
+    and the weights rounded to bf16, sums in fp32; the RoI pool, the attention
+    and the heads stay fp32), the same weights. Where oneDNN has no bf16
+    convolutions (an AVX2 CPU, or no oneDNN build) it is a ValueError naming why.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
+    if precision == "float32":
+        return predictor
+    ok, why = onednn.bf16_status()
+    if not ok:
+        raise ValueError(f"precision 'bfloat16' needs oneDNN's bf16 convolutions, not here: {why}")
+    spec = dataclasses.replace(predictor.spec, conv_impl=("onednn_bf16",) * len(backbone.LAYERS))
+    return models.Predictor(spec)
 
 
 def drive_episodes(policy, params, ids, batch_episodes, seed=0, on_results=None, chunk=closed_loop.CHUNK):
@@ -352,6 +387,10 @@ def define_flags():
     flags.DEFINE_integer("episodes", None, "At most this many start/goal pairs per task, town and weather.")
     flags.DEFINE_integer("seed", 0, "Draws the routes of --suite=random (the other suites are fixed).")
     flags.DEFINE_integer("faithfulness", 256, "Validation frames of the faithfulness report (0: none).")
+    flags.DEFINE_enum(
+        "precision", "float32", list(PRECISIONS),
+        "bfloat16: the convolutions on oneDNN's bf16 kernels (results in eval/<suite>_bf16).",
+    )  # fmt: skip
 
 
 def flag_kwargs():
@@ -363,5 +402,8 @@ def flag_kwargs():
     except ValueError:
         raise app.UsageError(f"--weathers={','.join(f.weathers)}: expected CARLA numbers, e.g. 1,3") from None
     suites.get_suite(f.suite, f.tasks, f.towns, weathers, f.episodes)
+    if f.precision == "bfloat16" and not (status := onednn.bf16_status())[0]:
+        raise app.UsageError(f"--precision=bfloat16: no oneDNN bf16 convolutions here ({status[1]})")
     return {"suite": f.suite, "tasks": f.tasks, "towns": f.towns, "weathers": weathers,
-            "episodes": f.episodes, "seed": f.seed, "faithfulness_frames": f.faithfulness}  # fmt: skip
+            "episodes": f.episodes, "seed": f.seed, "faithfulness_frames": f.faithfulness,
+            "precision": f.precision}  # fmt: skip
