@@ -201,7 +201,7 @@ def main(argv=None):
         ),
         "profile": lambda: importlib.import_module("benchmarks.profile_step").run(config, args.batch),
         "conv": lambda: importlib.import_module("benchmarks.bench_conv").run(
-            config, args.batch, args.rounds, args.steps_per_round
+            config, args.batch, args.rounds, args.steps_per_round, with_torch=with_torch
         ),
         "roi": lambda: bench_model.roi_pool_op(bench_model._spec(config), args.batch),
         "input": lambda: importlib.import_module("benchmarks.bench_input").run(),
