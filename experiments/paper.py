@@ -119,6 +119,10 @@ def get_config(arg=None):
     # The random walks' and DAgger rounds' traffic: 'corl2017' (the dynamic tasks')
     # or a NoCrash level, 'regular' or 'dense', with its crossing pedestrians.
     c.data.sim.traffic = "corl2017"
+    # The expert's speed on a clear road (km/h), in collection and DAgger, and the speed a
+    # steer-only model's speed controller holds in the closed loop: 10, CARLA 0.8's
+    # CoRL2017 agents'. A braking driver may cruise faster (NoCrash's agents do).
+    c.data.sim.cruise_speed = 10.0
 
     # DAgger (Ross et al. 2011): after training, the model drives while the
     # expert labels every state it visits; the labelled frames join the data

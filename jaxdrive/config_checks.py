@@ -96,6 +96,7 @@ _SIM_NUMBERS = (
     ("data.sim.batch_episodes", 1, None, "int"),
     ("data.sim.seed", 0, None, "int"),
     ("data.sim.noise_share", 0, 1, "real"),
+    ("data.sim.cruise_speed", (0,), None, "real"),  # km/h
 )
 _DAGGER_NUMBERS = (
     ("dagger.episodes_per_round", 1, None, "int"),

@@ -87,4 +87,5 @@ def collect_round(config, rounds, k, predictor, params, progress=True):
             routes=d.get("routes", "random"),
             progress=progress,
             traffic=sim.get("traffic", "corl2017"),
+            cruise_speed=sim.get("cruise_speed"),
         )

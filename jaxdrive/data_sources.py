@@ -85,6 +85,7 @@ def _collect_sim(sim, out):
         frames_per_file=sim.frames_per_file,
         batch_size=sim.batch_episodes,
         noise_share=sim.get("noise_share", sim_data.sim_collect.NOISE_SHARE),
+        cruise_speed=sim.get("cruise_speed"),
     )
     if routes != "coverage":
         traffic = sim.get("traffic", "corl2017")

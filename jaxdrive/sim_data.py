@@ -63,15 +63,20 @@ def targets(measurements):
 
 
 def episode_scenario(
-    town, seed, episode, weathers=weather_lib.TRAIN_WEATHERS, frames=400, traffic="corl2017"
-):
-    """Episode `episode`'s scenario: a random route long enough for `frames` steps, with traffic:
-    CoRL2017's dynamic tasks' ('corl2017'), or a NoCrash level's with its crossing pedestrians."""
+    town, seed, episode, weathers=weather_lib.TRAIN_WEATHERS, frames=400, traffic="corl2017",
+    cruise_speed=None,
+):  # fmt: skip
+    """Episode `episode`'s scenario: a random route long enough for `frames` steps at
+    `cruise_speed` km/h (None: dynamics.CRUISE_SPEED, 10 km/h), with traffic: CoRL2017's dynamic
+    tasks' ('corl2017'), or a NoCrash level's with its crossing pedestrians."""
     weather = weathers[episode % len(weathers)]
-    min_length = frames * dynamics.CRUISE_SPEED * dynamics.DT * 1.3 + 30.0
+    cruise = dynamics.CRUISE_SPEED if cruise_speed is None else cruise_speed / 3.6
+    min_length = frames * cruise * dynamics.DT * 1.3 + 30.0
     if traffic != "corl2017":
-        return nocrash.training_scenario(traffic, town, seed * 1_000_003 + episode, weather, min_length)
-    return scenarios.random_scenario(town, seed * 1_000_003 + episode, weather, min_length)
+        scenario = nocrash.training_scenario(traffic, town, seed * 1_000_003 + episode, weather, min_length)
+    else:
+        scenario = scenarios.random_scenario(town, seed * 1_000_003 + episode, weather, min_length)
+    return scenarios.with_cruise_speed(scenario, cruise_speed)
 
 
 def _check(town, weathers, frames_per_file, routes="random", traffic="corl2017"):
@@ -98,6 +103,7 @@ def _check_collection(out, made_with):
     if record.exists():
         before = json.loads(record.read_text())
         before.setdefault("traffic", "corl2017")  # recorded before the traffic could be chosen
+        before.setdefault("cruise_speed", DEFAULT_CRUISE_KMH)  # and before the cruise speed
         changed = {k: (before.get(k), v) for k, v in made_with.items() if before.get(k) != v}
         if changed:
             told = "; ".join(f"{k}: {old!r} there, {new!r} asked" for k, (old, new) in changed.items())
@@ -148,18 +154,31 @@ def _drive_and_write(out, episodes, make_scenario, frames_per_file, files_per_ep
     return written
 
 
-def _coverage_maker(town, weathers, seed, picked):
-    """make(i) -> the coverage scenario picked[i]; all are built at the first call, and
-    only if one is needed (building them takes a while, a resumed run may need none)."""
+def _coverage_maker(town, weathers, seed, picked, cruise_speed=None):
+    """make(i) -> the coverage scenario picked[i] at `cruise_speed` km/h (None: the default);
+    all are built at the first call, and only if one is needed (building them takes a while, a
+    resumed run may need none)."""
     built = {}
 
     def make(i):
         if not built:
             todo = [int(n) for n in picked]
             built.update(enumerate(coverage.coverage_scenarios(town, weathers, seed, only=todo)[0]))
-        return built[i]
+        return scenarios.with_cruise_speed(built[i], cruise_speed)
 
     return make
+
+
+DEFAULT_CRUISE_KMH = 10.0  # dynamics.CRUISE_SPEED in km/h: a collection record's without the field
+
+
+def _check_cruise(kmh):
+    """kmh as a float, None kept (the default); anything but a finite number above 0 is a ValueError."""
+    if kmh is None:
+        return None
+    if isinstance(kmh, bool) or not isinstance(kmh, (int, float)) or not np.isfinite(kmh) or kmh <= 0:
+        raise ValueError(f"cruise_speed={kmh!r}: expected a finite number of km/h above 0")
+    return float(kmh)
 
 
 def collect(
@@ -176,12 +195,15 @@ def collect(
     routes="random",
     progress=True,
     traffic="corl2017",
+    cruise_speed=None,
 ):
     """Writes the expert's files to `out` (module docstring); returns the paths written this run.
 
     traffic: the random walks' (`TRAFFIC`); the coverage episodes keep their own.
+    cruise_speed: the expert's speed on a clear road, km/h (None: 10, dynamics.CRUISE_SPEED).
     """
     weathers = _check(town, weathers, frames_per_file, routes, traffic)
+    cruise_speed = _check_cruise(cruise_speed)
     chunk_kw = {"noise_share": float(noise_share), "supersample": supersample}
     made_with = dict(town=town, weathers=list(weathers), seed=int(seed), routes=routes,
                      noise_share=float(noise_share), supersample=int(supersample),
@@ -189,16 +211,17 @@ def collect(
                      files_per_episode=1 if routes == "coverage" else int(files_per_episode),
                      look_map=look.DEFINITION)  # fmt: skip
     made_with["traffic"] = "corl2017" if routes == "coverage" else traffic
+    made_with["cruise_speed"] = DEFAULT_CRUISE_KMH if cruise_speed is None else cruise_speed
     _check_collection(Path(out), made_with)
     if routes == "coverage":
         count = len(coverage.manoeuvres(town_lib.get_town(town))) * len(weathers)
-        make = _coverage_maker(town, weathers, seed, range(count))
+        make = _coverage_maker(town, weathers, seed, range(count), cruise_speed)
         return _drive_and_write(out, count, make, frames_per_file, 1, batch_size, seed,
                                 "collect (coverage)", chunk_kw, progress)  # fmt: skip
     frames = frames_per_file * files_per_episode
 
     def make(i):
-        return episode_scenario(town, seed, i, weathers, frames, traffic)
+        return episode_scenario(town, seed, i, weathers, frames, traffic, cruise_speed)
 
     return _drive_and_write(out, episodes, make, frames_per_file, files_per_episode, batch_size, seed,
                             "collect", chunk_kw, progress)  # fmt: skip
@@ -256,6 +279,7 @@ def dagger_round(
     routes="random",
     progress=True,
     traffic="corl2017",
+    cruise_speed=None,
 ):
     """One DAgger round into `out`: the model drives, the expert labels; returns the paths written.
 
@@ -269,16 +293,18 @@ def dagger_round(
     frames_per_file = min(frames_per_episode, corl2017.FRAMES_PER_FILE)
     files_per_episode = max(1, -(-frames_per_episode // frames_per_file))
     weathers = _check(town, weathers, frames_per_file, routes, traffic)
+    cruise_speed = _check_cruise(cruise_speed)
     round_seed = dagger_seed(seed, round_index)
     frames = frames_per_file * files_per_episode
     make = functools.partial(
-        episode_scenario, town, round_seed, weathers=weathers, frames=frames, traffic=traffic
-    )
+        episode_scenario, town, round_seed, weathers=weathers, frames=frames, traffic=traffic,
+        cruise_speed=cruise_speed,
+    )  # fmt: skip
     if routes == "coverage":
         count = len(coverage.manoeuvres(town_lib.get_town(town))) * len(weathers)
         picked = np.random.default_rng(round_seed).permutation(count)[:episodes]
         episodes = len(picked)
-        make = _coverage_maker(town, weathers, round_seed, picked)
+        make = _coverage_maker(town, weathers, round_seed, picked, cruise_speed)
 
     chunk_kw = {
         "driver": _cached_driver(predictor),

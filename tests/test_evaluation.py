@@ -192,9 +192,8 @@ def test_make_eval_on_the_smoke_checkpoint_writes_all_results(tmp_path):
 
     if onednn.bf16_available():  # the bf16 closed loop: its own folder, every episode driven again
         args = "ARGS=--precision=bfloat16 --faithfulness=0 --gifs=0"
-        run = subprocess.run(
-            ["make", "eval", f"WORKDIR={workdir}", "SUITE=smoke", args], capture_output=True, text=True, cwd=ROOT
-        )
+        command = ["make", "eval", f"WORKDIR={workdir}", "SUITE=smoke", args]
+        run = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
         assert run.returncode == 0, run.stderr[-3000:]
         bf16 = json.loads((workdir / "eval" / "smoke_bf16" / "results.json").read_text())
         assert bf16["precision"] == "bfloat16" and len(bf16["episodes"]) == 4

@@ -52,7 +52,8 @@ def model_policy(predictor):
     def policy(params, state):
         inputs = sim_data.model_inputs(predictor, state.speed[None])
         out = predictor.predict(params, env.observe(state)[None], state.command[None], **inputs)
-        return out["steer"][0], jax.tree.map(lambda x: x[0], closed_loop.model_drive(predictor, out))
+        drive = closed_loop.model_drive(predictor, out, state.scenario.cruise_speed[None])
+        return out["steer"][0], jax.tree.map(lambda x: x[0], drive)
 
     return policy
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from jaxdrive import parallel, sim_data
 from jaxdrive.evaluation import suites
-from jaxdrive.sim import dynamics, env, expert
+from jaxdrive.sim import env, expert
 from jaxdrive.sim import scenarios as sim_scenarios
 
 # Steps between refills: a finished slot idles for half a chunk on average,
@@ -28,11 +28,11 @@ from jaxdrive.sim import scenarios as sim_scenarios
 CHUNK = 25
 
 
-def model_drive(predictor, out):
-    """`sim_data.model_drive`, or for the paper's model the speed controller's target:
-    10 km/h [B] (the paper learns the steer only)."""
+def model_drive(predictor, out, cruise_speed):
+    """`sim_data.model_drive`, or for the paper's model the speed controller's target: the
+    scenarios' cruise speed [B] (m/s; 10 km/h by default: the paper learns the steer only)."""
     drive = sim_data.model_drive(predictor, out)
-    return jnp.full(out["steer"].shape, dynamics.CRUISE_SPEED) if drive is None else drive
+    return jnp.broadcast_to(cruise_speed, out["steer"].shape) if drive is None else drive
 
 
 def model_policy(predictor):
@@ -46,7 +46,8 @@ def model_policy(predictor):
         frames = env.observe_batch(states)
         inputs = sim_data.model_inputs(predictor, states.speed)
         out = predictor.predict(params, frames, states.command, **inputs)
-        return out["steer"], model_drive(predictor, out), out["attention"], frames
+        drive = model_drive(predictor, out, states.scenario.cruise_speed)
+        return out["steer"], drive, out["attention"], frames
 
     return policy
 
@@ -158,10 +159,11 @@ def episode_results(states, ids):
     return [_result(outcome, b, episode) for b, episode in enumerate(ids)]
 
 
-def build_scenarios(groups, seed=0):
-    """(stacked scenarios [N], ids [(task, town, weather, index)]) for suite groups."""
+def build_scenarios(groups, seed=0, cruise_speed=None):
+    """(stacked scenarios [N], ids [(task, town, weather, index)]) for suite groups, the expert
+    cruising at `cruise_speed` km/h (None: the default, 10)."""
     ids = suites.episode_ids(groups)
-    scenarios = [suites.episode_scenario(i, seed) for i in ids]
+    scenarios = [sim_scenarios.with_cruise_speed(suites.episode_scenario(i, seed), cruise_speed) for i in ids]
     return jax.tree.map(jnp.asarray, sim_scenarios.stack(scenarios)), ids
 
 

@@ -29,6 +29,7 @@ from jaxdrive.evaluation import closed_loop, explain, explain_eval, metrics, res
 from jaxdrive.evaluation import offline as offline_lib
 from jaxdrive.models import backbone, driving_model
 from jaxdrive.ops import onednn
+from jaxdrive.sim import scenarios as sim_scenarios
 
 # The closed loop's arithmetic: 'float32', as the model trained, or 'bfloat16',
 # its convolutions on oneDNN's bf16 kernels (`with_precision`).
@@ -82,6 +83,7 @@ def evaluate(
     done = {workdir_lib.episode_id(e) for e in previous}
     todo = [i for i in ids if i not in done]
     policy = closed_loop.model_policy(predictor)
+    cruise = trained_cruise_speed(config)
     extra = {
         "step": step,
         "seed": seed,
@@ -89,13 +91,16 @@ def evaluate(
         "experiment": config.get("name", spec.variant),
         "device": str(jax.devices()[0].device_kind),
         "precision": precision,
+        "cruise_speed": 10.0 if cruise is None else cruise,  # km/h
     }
 
     def save(new):
         previous[:] = workdir_lib.merge_episodes(previous, new)
         metrics.write_results(previous, out_dir, spec.variant, suite, extra)
 
-    new, timing = drive_episodes(policy, params, todo, batch_episodes, seed=seed, on_results=save)
+    new, timing = drive_episodes(
+        policy, params, todo, batch_episodes, seed=seed, on_results=save, cruise_speed=cruise
+    )
     episodes_all = workdir_lib.merge_episodes(previous, new)
     timing["inference_images_per_s"] = bare_inference_rate(predictor, params, timing.get("slots") or 1)
     if timing["steady_frames_per_s"]:
@@ -113,7 +118,7 @@ def evaluate(
     )
 
     pictures = out_dir / workdir_lib.EXPLANATIONS
-    write_explanation_pictures(policy, params, spec, groups, pictures, gifs, seed, episodes_all)
+    write_explanation_pictures(policy, params, spec, groups, pictures, gifs, seed, episodes_all, cruise)
     return summary
 
 
@@ -175,7 +180,17 @@ def with_precision(predictor, precision):
     return models.Predictor(spec)
 
 
-def drive_episodes(policy, params, ids, batch_episodes, seed=0, on_results=None, chunk=closed_loop.CHUNK):
+def trained_cruise_speed(config):
+    """The cruise speed (km/h) the checkpoint's config trained with (`data.sim.cruise_speed`), which
+    its closed loop drives at; None: the default, 10 km/h (configs from before the field, and
+    CARLA's data)."""
+    if config.data.get("source", "corl2017") != "sim" or "sim" not in config.data:
+        return None
+    return config.data.sim.get("cruise_speed")
+
+
+def drive_episodes(policy, params, ids, batch_episodes, seed=0, on_results=None, chunk=closed_loop.CHUNK,
+                   cruise_speed=None):  # fmt: skip
     """Drives episodes `batch_episodes` at a time, continuously batched (all tasks, towns, weathers mixed).
 
     Episodes whose scenarios have other shapes (NoCrash's traffic levels pad
@@ -185,7 +200,7 @@ def drive_episodes(policy, params, ids, batch_episodes, seed=0, on_results=None,
     chunk in which episodes finished (to save them as the run goes).
     """
     start = time.perf_counter()
-    scenarios = [suites.episode_scenario(i, seed) for i in ids]
+    scenarios = [sim_scenarios.with_cruise_speed(suites.episode_scenario(i, seed), cruise_speed) for i in ids]
     # Longest first: the last episodes to start are short, so the slots finish together.
     order = sorted(range(len(ids)), key=lambda i: -int(scenarios[i].timeout_steps))
     ids, scenarios = [ids[i] for i in order], [scenarios[i] for i in order]
@@ -312,14 +327,15 @@ def example_episodes(episodes, per_outcome=1):
     return sorted(picked, key=lambda p: (p[1][0], p[0]))
 
 
-def _record(policy, params, ids, seed):
-    scenarios, ids = closed_loop.build_scenarios(_groups_of(ids), seed)
+def _record(policy, params, ids, seed, cruise_speed=None):
+    scenarios, ids = closed_loop.build_scenarios(_groups_of(ids), seed, cruise_speed)
     keys = closed_loop.episode_keys(ids, seed)
     _, records, _ = closed_loop.drive(policy, params, scenarios, keys, record=True)
     return ids, records
 
 
-def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, seed=0, episodes=()):
+def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, seed=0, episodes=(),
+                               cruise_speed=None):  # fmt: skip
     """Figure-5 grid of frames of the suite's first episode; per task, GIF + attention NPZ of
     `gifs` successes and `gifs` failures among the `episodes` results (the suite's first episode
     when there are none), and index.html, the episode viewer of those drives (viewer.py).
@@ -330,7 +346,7 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, se
     examples = example_episodes(episodes, gifs) if gifs else []
     if attention:
         first = examples[0][1] if examples else suites.episode_ids(groups)[0]
-        _, records = _record(policy, params, [first], seed)
+        _, records = _record(policy, params, [first], seed, cruise_speed)
         # Figure 5: four moments of the episode, each under all four commands.
         t_idx = np.linspace(0, len(records["frame"]) - 1, 4).astype(int)
         explain.write_explanations(
@@ -339,7 +355,7 @@ def write_explanation_pictures(policy, params, spec, groups, out_dir, gifs=1, se
     results = {workdir_lib.episode_id(e): e for e in episodes}
     recorded = []
     for outcome, episode in examples:
-        ids, records = _record(policy, params, [episode], seed)
+        ids, records = _record(policy, params, [episode], seed, cruise_speed)
         task, town, weather, index = ids[0]
         steps = int((~records["done"][:, 0]).sum())
         name = f"{task}_{outcome}_{town}_w{weather}_{index}"

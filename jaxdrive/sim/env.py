@@ -62,6 +62,9 @@ class Scenario:
     collision_ends:    bool    []            a collision ends the episode as a failure (NoCrash)
     pedestrians_pass:  bool    []            pedestrians walk on through the other vehicles'
                                              bodies, held by the car's alone (NoCrash)
+    cruise_speed:      float32 []            m/s: the expert's speed on a clear road, and what
+                                             the speed controller holds for a steer-only model
+                                             (dynamics.CRUISE_SPEED unless `scenarios.with_cruise_speed`)
     """
 
     town: jax.Array
@@ -84,6 +87,7 @@ class Scenario:
     pedestrian_crossing: jax.Array
     collision_ends: jax.Array
     pedestrians_pass: jax.Array
+    cruise_speed: jax.Array
 
 
 @struct.dataclass

@@ -36,10 +36,11 @@ def steer(state):
 
 
 def target_speed(state):
-    """Speed (m/s) the expert asks the speed controller for: 10 km/h, less before obstacles."""
+    """Speed (m/s) the expert asks the speed controller for: the scenario's cruise speed
+    (10 km/h by default), less before obstacles."""
     vehicle_gap, pedestrian_gap = env.traffic_gaps(state)
     pedestrian = jnp.minimum(pedestrian_gap[0], env.crossing_gap(state))
-    return dynamics.CRUISE_SPEED * traffic.speed_factor(vehicle_gap[0], pedestrian)
+    return state.scenario.cruise_speed * traffic.speed_factor(vehicle_gap[0], pedestrian)
 
 
 def policy(state):

@@ -164,7 +164,22 @@ def make_scenario(
         pedestrian_crossing=pc,
         collision_ends=np.bool_(collision_ends),
         pedestrians_pass=np.bool_(pedestrians_pass),
+        cruise_speed=np.float32(dynamics.CRUISE_SPEED),
     )
+
+
+def with_cruise_speed(scenario, kmh):
+    """`scenario` (one or a stacked batch) whose expert cruises at `kmh` km/h (env.Scenario's
+    cruise_speed); None leaves it as it is. The timeout keeps its 10 km/h basis.
+
+    A speed that is not a finite number above 0 is a ValueError naming it.
+    """
+    if kmh is None:
+        return scenario
+    if not (isinstance(kmh, (int, float)) and np.isfinite(kmh) and kmh > 0):
+        raise ValueError(f"cruise speed {kmh!r} km/h: expected a finite number above 0")
+    cruise = np.full(np.shape(scenario.cruise_speed), kmh / 3.6, np.float32)
+    return scenario.replace(cruise_speed=cruise)
 
 
 @functools.cache
