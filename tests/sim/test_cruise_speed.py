@@ -17,7 +17,8 @@ def _straight(kmh=None):
 
 def test_the_default_cruise_speed_is_10_kmh_and_with_cruise_speed_sets_it_without_touching_the_rest():
     default = _straight()
-    assert default.cruise_speed.dtype == np.float32 and default.cruise_speed == np.float32(dynamics.CRUISE_SPEED)
+    assert default.cruise_speed.dtype == np.float32
+    assert default.cruise_speed == np.float32(dynamics.CRUISE_SPEED)
     fast = _straight(20.0)
     assert np.isclose(fast.cruise_speed, 20 / 3.6) and fast.timeout_steps == default.timeout_steps
     batch = scenarios.with_cruise_speed(scenarios.stack([default, default]), 30)
