@@ -103,7 +103,7 @@ def _check_collection(out, made_with):
     if record.exists():
         before = json.loads(record.read_text())
         before.setdefault("traffic", "corl2017")  # recorded before the traffic could be chosen
-        before.setdefault("cruise_speed", DEFAULT_CRUISE_KMH)  # and before the cruise speed
+        before.setdefault("cruise_speed", dynamics.CRUISE_KMH)  # and before the cruise speed
         changed = {k: (before.get(k), v) for k, v in made_with.items() if before.get(k) != v}
         if changed:
             told = "; ".join(f"{k}: {old!r} there, {new!r} asked" for k, (old, new) in changed.items())
@@ -169,18 +169,6 @@ def _coverage_maker(town, weathers, seed, picked, cruise_speed=None):
     return make
 
 
-DEFAULT_CRUISE_KMH = 10.0  # dynamics.CRUISE_SPEED in km/h: a collection record's without the field
-
-
-def _check_cruise(kmh):
-    """kmh as a float, None kept (the default); anything but a finite number above 0 is a ValueError."""
-    if kmh is None:
-        return None
-    if isinstance(kmh, bool) or not isinstance(kmh, (int, float)) or not np.isfinite(kmh) or kmh <= 0:
-        raise ValueError(f"cruise_speed={kmh!r}: expected a finite number of km/h above 0")
-    return float(kmh)
-
-
 def collect(
     out,
     episodes,
@@ -203,7 +191,7 @@ def collect(
     cruise_speed: the expert's speed on a clear road, km/h (None: 10, dynamics.CRUISE_SPEED).
     """
     weathers = _check(town, weathers, frames_per_file, routes, traffic)
-    cruise_speed = _check_cruise(cruise_speed)
+    cruise_speed = scenarios.check_cruise_speed(cruise_speed)
     chunk_kw = {"noise_share": float(noise_share), "supersample": supersample}
     made_with = dict(town=town, weathers=list(weathers), seed=int(seed), routes=routes,
                      noise_share=float(noise_share), supersample=int(supersample),
@@ -211,7 +199,7 @@ def collect(
                      files_per_episode=1 if routes == "coverage" else int(files_per_episode),
                      look_map=look.DEFINITION)  # fmt: skip
     made_with["traffic"] = "corl2017" if routes == "coverage" else traffic
-    made_with["cruise_speed"] = DEFAULT_CRUISE_KMH if cruise_speed is None else cruise_speed
+    made_with["cruise_speed"] = dynamics.CRUISE_KMH if cruise_speed is None else cruise_speed
     _check_collection(Path(out), made_with)
     if routes == "coverage":
         count = len(coverage.manoeuvres(town_lib.get_town(town))) * len(weathers)
@@ -293,7 +281,7 @@ def dagger_round(
     frames_per_file = min(frames_per_episode, corl2017.FRAMES_PER_FILE)
     files_per_episode = max(1, -(-frames_per_episode // frames_per_file))
     weathers = _check(town, weathers, frames_per_file, routes, traffic)
-    cruise_speed = _check_cruise(cruise_speed)
+    cruise_speed = scenarios.check_cruise_speed(cruise_speed)
     round_seed = dagger_seed(seed, round_index)
     frames = frames_per_file * files_per_episode
     make = functools.partial(

@@ -169,7 +169,7 @@ def _validate_target_speed(path, n):
         if tuple(ts.shape) != (n,) or ts.dtype != np.float32:
             raise CorruptFileError(path, "target_speed", f"{ts.dtype} {ts.shape}, expected float32 ({n},)")
         values = ts[()]
-    bad = ~(np.isfinite(values) & (values >= 0))
+    bad = ~_valid_speeds(values)
     if bad.any():
         i = int(np.argmax(bad))
         raise CorruptFileError(
@@ -202,6 +202,11 @@ def read_look(path):
         return f["look"][()] if "look" in f else None
 
 
+def _valid_speeds(values):
+    """bool, per value: a speed a file may hold (finite km/h >= 0)."""
+    return np.isfinite(values) & (values >= 0)
+
+
 def read_target_speed(path):
     """The `target_speed` float32 [N] km/h of a file already validated, or None when it has none."""
     with _open(path) as f:
@@ -231,9 +236,7 @@ def write_file(path, rgb, targets, look=None, target_speed=None):
         raise ValueError(f"look: got {np.asarray(look).dtype} {np.shape(look)}, expected uint8 (N, 22, 50)")
     if target_speed is not None:
         target_speed = np.asarray(target_speed, np.float32)
-        if target_speed.shape != (rgb.shape[0],) or not np.all(
-            np.isfinite(target_speed) & (target_speed >= 0)
-        ):
+        if target_speed.shape != (rgb.shape[0],) or not _valid_speeds(target_speed).all():
             raise ValueError(
                 f"target_speed: got {target_speed.shape}, expected ({rgb.shape[0]},) finite km/h >= 0"
             )

@@ -29,6 +29,7 @@ from jaxdrive.evaluation import closed_loop, explain, explain_eval, metrics, res
 from jaxdrive.evaluation import offline as offline_lib
 from jaxdrive.models import backbone, driving_model
 from jaxdrive.ops import onednn
+from jaxdrive.sim import dynamics
 from jaxdrive.sim import scenarios as sim_scenarios
 
 # The closed loop's arithmetic: 'float32', as the model trained, or 'bfloat16',
@@ -91,7 +92,7 @@ def evaluate(
         "experiment": config.get("name", spec.variant),
         "device": str(jax.devices()[0].device_kind),
         "precision": precision,
-        "cruise_speed": 10.0 if cruise is None else cruise,  # km/h
+        "cruise_speed": dynamics.CRUISE_KMH if cruise is None else cruise,  # km/h
     }
 
     def save(new):

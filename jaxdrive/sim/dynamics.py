@@ -21,7 +21,8 @@ MAX_WHEEL_ANGLE = np.radians(40.0)
 # CARLA's steer is positive to the right; our yaw is counter-clockwise, so a
 # positive steer turns the heading clockwise (negative yaw rate).
 STEER_SIGN = -1.0
-CRUISE_SPEED = 10.0 / 3.6  # m/s
+CRUISE_KMH = 10.0  # the default cruise speed, km/h (a scenario's own: env.Scenario.cruise_speed)
+CRUISE_SPEED = CRUISE_KMH / 3.6  # m/s
 MAX_ACCEL = 3.0  # m/s^2 at full throttle
 MAX_DECEL = 8.0  # m/s^2 at full brake
 SPEED_GAIN = 2.0  # 1/s: acceleration asked per m/s of speed error

@@ -168,16 +168,23 @@ def make_scenario(
     )
 
 
+def check_cruise_speed(kmh):
+    """`kmh` as a float (None kept: the default, dynamics.CRUISE_KMH); anything but a finite
+    number above 0 is a ValueError naming it."""
+    if kmh is None:
+        return None
+    if isinstance(kmh, bool) or not isinstance(kmh, (int, float)) or not np.isfinite(kmh) or kmh <= 0:
+        raise ValueError(f"cruise_speed={kmh!r}: expected a finite number above 0 (km/h)")
+    return float(kmh)
+
+
 def with_cruise_speed(scenario, kmh):
     """`scenario` (one or a stacked batch) whose expert cruises at `kmh` km/h (env.Scenario's
-    cruise_speed); None leaves it as it is. The timeout keeps its 10 km/h basis.
-
-    A speed that is not a finite number above 0 is a ValueError naming it.
-    """
+    cruise_speed, checked by `check_cruise_speed`); None leaves it as it is. The timeout keeps
+    its 10 km/h basis."""
+    kmh = check_cruise_speed(kmh)
     if kmh is None:
         return scenario
-    if not (isinstance(kmh, (int, float)) and np.isfinite(kmh) and kmh > 0):
-        raise ValueError(f"cruise speed {kmh!r} km/h: expected a finite number above 0")
     cruise = np.full(np.shape(scenario.cruise_speed), kmh / 3.6, np.float32)
     return scenario.replace(cruise_speed=cruise)
 
