@@ -170,15 +170,19 @@ def with_precision(predictor, precision):
     and the heads stay fp32), the same weights. Where oneDNN has no bf16
     convolutions (an AVX2 CPU, or no oneDNN build) it is a ValueError naming why.
     """
-    if precision not in PRECISIONS:
-        raise ValueError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
+    check_precision(precision)
     if precision == "float32":
         return predictor
-    ok, why = onednn.bf16_status()
-    if not ok:
-        raise ValueError(f"precision 'bfloat16' needs oneDNN's bf16 convolutions, not here: {why}")
     spec = dataclasses.replace(predictor.spec, conv_impl=("onednn_bf16",) * len(backbone.LAYERS))
     return models.Predictor(spec)
+
+
+def check_precision(precision):
+    """A ValueError naming why unless `precision` is one of PRECISIONS and runs on this machine."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
+    if precision == "bfloat16" and not (status := onednn.bf16_status())[0]:
+        raise ValueError(f"precision 'bfloat16' needs oneDNN's bf16 convolutions, not here: {status[1]}")
 
 
 def trained_cruise_speed(config):
@@ -419,8 +423,10 @@ def flag_kwargs():
     except ValueError:
         raise app.UsageError(f"--weathers={','.join(f.weathers)}: expected CARLA numbers, e.g. 1,3") from None
     suites.get_suite(f.suite, f.tasks, f.towns, weathers, f.episodes)
-    if f.precision == "bfloat16" and not (status := onednn.bf16_status())[0]:
-        raise app.UsageError(f"--precision=bfloat16: no oneDNN bf16 convolutions here ({status[1]})")
+    try:
+        check_precision(f.precision)
+    except ValueError as e:
+        raise app.UsageError(f"--precision={f.precision}: {e}") from None
     return {"suite": f.suite, "tasks": f.tasks, "towns": f.towns, "weathers": weathers,
             "episodes": f.episodes, "seed": f.seed, "faithfulness_frames": f.faithfulness,
             "precision": f.precision}  # fmt: skip

@@ -62,13 +62,13 @@ def validation_frames(config, workdir, count):
 
 
 def evaluate_workdir(
-    config, predictor, params, workdir, frames=512, out_dir=None, seed=0, pointing_frames=None,
+    config, predictor, params, workdir, frames=512, out_dir=None, seed=0, pointing_frames=pointing.FRAMES,
     own_drives=True,
 ):  # fmt: skip
     """The report on `frames` validation frames, written to out_dir (default WORKDIR/eval/explanations).
 
-    pointing_frames: frames of the expert's closed-loop drives (default
-    pointing.FRAMES; 0 skips them) for the pointing game, and for the same
+    pointing_frames: frames of the expert's closed-loop drives (0 skips
+    them) for the pointing game, and for the same
     causal and deletion analysis as the validation frames, written to
     out_dir/closed_loop/. The attention's measures and the paper's claims
     (`attention_game`, the JSON's "attention" section) read the validation
@@ -103,9 +103,8 @@ def evaluate_workdir(
     return {**report, "out_dir": str(out_dir)}
 
 
-def expert_drives(pointing_frames=None, seed=0):
-    """`pointing.game_frames` of about pointing_frames frames (None: pointing.FRAMES; 0: None)."""
-    pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
+def expert_drives(pointing_frames=pointing.FRAMES, seed=0):
+    """`pointing.game_frames` of about pointing_frames frames (0: None)."""
     return pointing.game_frames(pointing_frames, seed) if pointing_frames > 0 else None
 
 
@@ -116,7 +115,6 @@ def attention_measures(config, predictor, params, workdir, frames, pointing_fram
     of the same episodes (none without expert drives).
     """
     held_out = validation_frames(config, workdir, frames)
-    pointing_frames = pointing.FRAMES if pointing_frames is None else pointing_frames
     attention = attention_game.evaluate(
         predictor, params, (held_out[0], held_out[2]), drives, own_drives and drives is not None,
         pointing_frames, seed, look_config(config),
@@ -130,8 +128,8 @@ def look_config(config):
     return cfg if cfg is not None and cfg.get("look_weight", 0.0) > 0 else None
 
 
-def attention_workdir(config, predictor, params, workdir, frames=512, pointing_frames=None, seed=0,
-                      own_drives=True, step=None):  # fmt: skip
+def attention_workdir(config, predictor, params, workdir, frames=512, pointing_frames=pointing.FRAMES,
+                      seed=0, own_drives=True, step=None):  # fmt: skip
     """Only the attention's measures (`attention_game.evaluate`), written to WORKDIR/eval/attention.json."""
     if predictor.spec.variant == "no_attention":
         raise ValueError(f"{workdir}: the 'no_attention' variant has no attention to measure")
