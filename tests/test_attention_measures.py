@@ -221,6 +221,17 @@ def test_measures_on_the_models_own_drives_are_deterministic():
     assert set(ceiling["heads"]) == set(commands_lib.HEAD_NAMES) and "b_junctions" in ceiling["claims"]
 
 
+def test_no_pointing_frames_measures_the_held_out_frames_only():
+    config = smoke.get_config()
+    predictor, params = models.create(config, jax.random.PRNGKey(0))
+    frames = np.random.default_rng(0).integers(0, 255, (6, 88, 200, 3), dtype=np.uint8)
+    held = (frames, np.asarray([2, 2, 3, 4, 5, 2]))
+    report = attention_game.evaluate(predictor, params, held, frames=0, look=default.get_config().attention_loss)
+    assert set(report) == {"seed", "held_out"}
+    assert report["held_out"]["heads"]["follow"]["frames"] == 3
+    assert "held-out" in "\n".join(attention_table.markdown(report)).lower()
+
+
 def test_the_lever_table_reads_a_runs_measures_and_training(tmp_path):
     spec = _spec()
     rng = np.random.default_rng(4)

@@ -327,7 +327,8 @@ def evaluate(
 
     held_out: (frames, commands) of validation frames, or None; expert_drives:
     `pointing.game_frames`'s result when the caller drove them already (else
-    driven here); own_drives: also let the model drive the same episodes.
+    driven here, about `frames` of them; 0 and none given: no drives, only
+    held_out); own_drives: also let the model drive the same episodes.
     look: the run's config.attention_loss when it trained with the look loss:
     its target's own measures on the expert's drives go in "look_target".
     A braking model's drives add "braking" (`braking_report`).
@@ -336,9 +337,11 @@ def evaluate(
     report = {"seed": seed}
     if held_out is not None:
         report["held_out"] = held_out_report(attention_all(predictor, params, held_out[0]), held_out[1], spec)
-    drives = {"expert_drives": expert_drives or pointing.game_frames(frames, seed)}
-    if own_drives:
-        drives["own_drives"] = pointing.game_frames(frames, seed, model_policy(predictor), params)
+    drives = {}
+    if expert_drives is not None or frames > 0:
+        drives["expert_drives"] = expert_drives or pointing.game_frames(frames, seed)
+        if own_drives:
+            drives["own_drives"] = pointing.game_frames(frames, seed, model_policy(predictor), params)
     for name, (data, ids) in drives.items():
         alpha = attention_all(predictor, params, data["frame"])
         report[name] = drive_report(alpha, data, spec)
@@ -346,6 +349,6 @@ def evaluate(
         if spec.brakes:
             slows = braking_frames(predictor, params, data)
             report[name]["braking"] = braking_report(alpha, data, spec, slows)
-    if look is not None:
+    if look is not None and drives:
         report["look_target"] = look_target_report(drives["expert_drives"][0], spec, look)
     return report
