@@ -226,7 +226,8 @@ def test_no_pointing_frames_measures_the_held_out_frames_only():
     predictor, params = models.create(config, jax.random.PRNGKey(0))
     frames = np.random.default_rng(0).integers(0, 255, (6, 88, 200, 3), dtype=np.uint8)
     held = (frames, np.asarray([2, 2, 3, 4, 5, 2]))
-    report = attention_game.evaluate(predictor, params, held, frames=0, look=default.get_config().attention_loss)
+    look = default.get_config().attention_loss
+    report = attention_game.evaluate(predictor, params, held, frames=0, look=look)
     assert set(report) == {"seed", "held_out"}
     assert report["held_out"]["heads"]["follow"]["frames"] == 3
     assert "held-out" in "\n".join(attention_table.markdown(report)).lower()
