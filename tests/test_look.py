@@ -219,3 +219,17 @@ def test_the_default_is_the_look_map_lever_and_no_look_is_the_default_without_it
     assert base.attention_loss.look_weight > 0 and plain.attention_loss.look_weight == 0
     base.attention_loss.look_weight = 0.0
     assert base.to_dict() == plain.to_dict()  # no_look differs by the look term alone
+
+
+def test_look_agent_sharp_is_look_agent_dense_with_the_agent_share_and_the_entropy_band():
+    from experiments import look_agent_dense, look_agent_sharp
+
+    sharp, dense = look_agent_sharp.get_config(), look_agent_dense.get_config()
+    assert dense.data.sim.traffic == "dense" and dense.attention_loss.look_agent_repeat == 8
+    loss = sharp.attention_loss
+    assert (loss.look_agent_share, loss.entropy_weight, loss.entropy_floor, loss.entropy_ceiling) == (
+        0.8, 0.1, 0.7, 1.5
+    )
+    for field in ("look_agent_share", "entropy_weight", "entropy_floor", "entropy_ceiling"):
+        sharp.attention_loss[field] = dense.attention_loss[field]
+    assert sharp.to_dict() == dense.to_dict()
