@@ -116,8 +116,8 @@ def attention_measures(config, predictor, params, workdir, frames, pointing_fram
     """
     held_out = validation_frames(config, workdir, frames)
     attention = attention_game.evaluate(
-        predictor, params, (held_out[0], held_out[2]), drives, own_drives and drives is not None,
-        pointing_frames, seed, look_config(config),
+        predictor, params, (held_out[0], held_out[2]), drives, own_drives, pointing_frames, seed,
+        look_config(config),
     )  # fmt: skip
     return held_out, attention
 
