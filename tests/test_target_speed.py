@@ -231,9 +231,11 @@ def test_the_braking_attention_measure_is_the_mass_on_the_road_users_pixels(targ
     flat = attention_game.braking_report(uniform, data, spec, slows)
     np.testing.assert_allclose(flat["slowing"]["mass"]["mean"], share[:3].mean(), rtol=1e-6)
     assert not flat["passes"] and flat["slowing"]["times_chance"] == pytest.approx(1.0)
-    # A model that asks for 0 km/h everywhere slows on every frame; one that asks for 20 on none.
+    # A model that asks for 0 km/h everywhere slows on every frame; one that asks for 20 on none
+    # of a drive that cruises at 10 km/h, and on every frame of one that cruises at 50.
     frames = {"frame": _frames(3), "command": CODES[:3], "speed": np.full(3, 10.0, np.float32)}
-    for bias, want in ((0.0, True), (0.5, False)):
+    for bias, cruise_kmh, want in ((0.0, 10.0, True), (0.5, 10.0, False), (0.5, 50.0, True)):
         params["heads"][-1]["w"] = params["heads"][-1]["w"].at[..., 1].set(0.0)
         params["heads"][-1]["b"] = params["heads"][-1]["b"].at[:, 1].set(bias)
+        frames["cruise_speed"] = np.full(3, cruise_kmh / 3.6, np.float32)
         assert np.all(attention_game.braking_frames(predictor, params, frames) == want)

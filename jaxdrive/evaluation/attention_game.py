@@ -211,16 +211,21 @@ BRAKING_RATIO = 3.0  # the pass line: the mass on the road user at least this ma
 def braking_frames(predictor, params, data, chunk=64):
     """bool [N]: the drive frames `data` where a braking model slows down, reading each frame's
     command and measured speed: its brake past the deadband, or its target speed under
-    SLOW_SHARE of the cruise speed."""
+    SLOW_SHARE of the drive's cruise speed (data["cruise_speed"], m/s)."""
 
     @jax.jit
-    def run(p, frames, commands, speed):
+    def run(p, frames, commands, speed, cruise):
         drive = sim_data.model_drive(predictor, predictor.predict(p, frames, commands, speed=speed))
         if isinstance(drive, dynamics.Pedal):  # its brake, 0 under the deadband
             return {"slows": drive.brake > 0}
-        return {"slows": drive < SLOW_SHARE * dynamics.CRUISE_SPEED}  # m/s
+        return {"slows": drive < SLOW_SHARE * cruise}  # m/s
 
-    arrays = (np.asarray(data["frame"]), np.asarray(data["command"]), np.asarray(data["speed"], np.float32))
+    arrays = (
+        np.asarray(data["frame"]),
+        np.asarray(data["command"]),
+        np.asarray(data["speed"], np.float32),
+        np.asarray(data["cruise_speed"], np.float32),
+    )
     if len(arrays[0]) == 0:
         return np.zeros(0, bool)
     return frame_stats.in_chunks(run, params, arrays, chunk)["slows"]

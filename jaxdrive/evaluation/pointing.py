@@ -137,6 +137,7 @@ def sample(state):
         "agent_classes": classes[1],
         "command": state.command,
         "speed": state.speed * 3.6,  # km/h, what a braking model reads
+        "cruise_speed": sc.cruise_speed,  # m/s, the speed the drive's controller holds
         "expert_steer": expert.policy(state)[0],
         "done": state.done,
         "look": look.look_map(state),
