@@ -65,6 +65,10 @@ def get_config(arg=None):
     # Training only: the chance that a head's most attended box is removed
     # (its weight set to 0, the rest renormalised) for a sample.
     c.model.top_box_dropout = 0.0
+    # The backbone's last two 3 x 3 layers: 'valid' (the paper, as every layer) or
+    # 'same' (zero-padded by 1, so the feature map keeps layer 3's grid: 8 x 22 at
+    # 88 x 200 against 4 x 18, 30 x 72 at 264 x 600 against 26 x 68).
+    c.model.tail_padding = "valid"
     # What each head predicts: 'steer' (the paper: throttle and brake come from
     # the speed controller at the cruise speed) or 'steer_throttle_brake' (CIL's
     # three controls from the frame, the command and the measured speed, with

@@ -174,6 +174,7 @@ def test_paper_config_turns_every_lever_off():
     config = paper.get_config()
     spec = models.spec_from_config(config.model, measure_conv=False)
     assert spec.attention_temperature == 1.0 and spec.top_box_dropout == 0.0
+    assert spec.tail_padding == "valid" and spec.feature_hw == (26, 68)
     assert config.attention_lr_scale == 1.0
     assert {k: v for k, v in config.attention_loss.items() if k.endswith("_weight") and v} == {}
     assert losses.attention_terms(config, {"attention_all": jnp.ones((2, 4, 48)) / 48}) == {}
@@ -189,6 +190,7 @@ def test_paper_config_turns_every_lever_off():
         ("attention_loss.balance_weight", -1.0),
         ("model.attention_temperature", 0.0),
         ("model.top_box_dropout", 1.0),
+        ("model.tail_padding", "reflect"),
     ],
 )
 def test_bad_lever_values_fail_with_one_line(field, value):

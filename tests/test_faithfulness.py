@@ -209,12 +209,15 @@ def test_grad_cam_matches_numpy():
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
 
 
-def test_model_saliency_maps(smoke_config):
+@pytest.mark.parametrize("tail_padding", ["valid", "same"])
+def test_model_saliency_maps(smoke_config, tail_padding):
+    smoke_config.model.tail_padding = tail_padding
     predictor, params = _model(smoke_config)
     spec, images = predictor.spec, _images(2, seed=4)
-    acts = saliency.conv_activations(params["backbone"], images)
-    assert [a.shape[1:3] for a in acts] == backbone.layer_output_hw(spec.image_hw)
-    np.testing.assert_allclose(acts[-1], backbone.apply(params["backbone"], images), rtol=1e-6)
+    pads = spec.backbone_pads
+    acts = saliency.conv_activations(params["backbone"], images, pads)
+    assert [a.shape[1:3] for a in acts] == backbone.layer_output_hw(spec.image_hw, pads)
+    np.testing.assert_allclose(acts[-1], backbone.apply(params["backbone"], images, pads=pads), rtol=1e-6)
     grad = jax.jit(functools.partial(saliency.gradient_saliency, spec))(params, images)
     commands = jnp.full((2,), 4)
     want = jax.jit(jax.grad(lambda x: driving_model.apply(spec, params, x, commands)["steer"].sum()))(images)

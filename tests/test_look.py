@@ -233,3 +233,14 @@ def test_look_agent_sharp_is_look_agent_dense_with_the_agent_share_and_the_entro
     for field in ("look_agent_share", "entropy_weight", "entropy_floor", "entropy_ceiling"):
         sharp.attention_loss[field] = dense.attention_loss[field]
     assert sharp.to_dict() == dense.to_dict()
+
+
+def test_look_agent_grid_is_look_agent_sharp_on_the_same_padded_tail():
+    from experiments import look_agent_grid, look_agent_sharp
+
+    grid, sharp = look_agent_grid.get_config(), look_agent_sharp.get_config()
+    spec = models.spec_from_config(grid.model, measure_conv=False)
+    assert spec.feature_hw == (8, 22) and spec.num_regions == 48
+    assert models.spec_from_config(sharp.model, measure_conv=False).feature_hw == (4, 18)
+    grid.model.tail_padding = sharp.model.tail_padding
+    assert grid.to_dict() == sharp.to_dict()

@@ -20,10 +20,14 @@ from jaxdrive.models import backbone, driving_model, roi
 from jaxdrive.ops import xla_conv
 
 
-def conv_activations(backbone_params, images):
-    """Every backbone layer's maps after its ReLU: [[B, h_l, w_l, C_l]] for the 5 layers."""
+def conv_activations(backbone_params, images, pads=None):
+    """Every backbone layer's maps after its ReLU: [[B, h_l, w_l, C_l]] for the 5 layers.
+
+    pads: the spec's `backbone_pads` (None: none, the paper's)."""
     x, out = images, []
-    for p, (_, stride, _) in zip(backbone_params, backbone.LAYERS, strict=True):
+    pads = pads or (0,) * len(backbone.LAYERS)
+    for p, (_, stride, _), pad in zip(backbone_params, backbone.LAYERS, pads, strict=True):
+        x = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0))) if pad else x
         x = jax.nn.relu(xla_conv.conv(p, x, stride))
         out.append(x)
     return out
@@ -88,14 +92,19 @@ def deconv_ones(x, kernel, stride, out_hw):
     return jnp.pad(y, ((0, 0), (0, out_hw[0] - y.shape[1]), (0, out_hw[1] - y.shape[2])))
 
 
-def visual_backprop_maps(activations, image_hw, layer_specs=backbone.LAYERS):
-    """VisualBackProp mask [B, H, W] in [0, 1] from the conv layers' maps (shallowest first)."""
+def visual_backprop_maps(activations, image_hw, layer_specs=backbone.LAYERS, pads=None):
+    """VisualBackProp mask [B, H, W] in [0, 1] from the conv layers' maps (shallowest first).
+
+    pads: the zero padding before each layer (None: none); a padded layer's
+    deconvolution is cropped back to the layer's unpadded input."""
     averaged = [a.mean(-1) for a in activations]
     sizes = [tuple(image_hw)] + [a.shape[1:3] for a in averaged]
+    pads = pads or (0,) * len(layer_specs)
     mask = averaged[-1]
     for level in range(len(averaged) - 1, -1, -1):
         kernel, stride, _ = layer_specs[level]
-        mask = deconv_ones(mask, kernel, stride, sizes[level])
+        pad, (h, w) = pads[level], sizes[level]
+        mask = deconv_ones(mask, kernel, stride, (h + 2 * pad, w + 2 * pad))[:, pad : pad + h, pad : pad + w]
         if level > 0:
             mask = mask * averaged[level - 1]
     lo = mask.min(axis=(1, 2), keepdims=True)
@@ -105,8 +114,9 @@ def visual_backprop_maps(activations, image_hw, layer_specs=backbone.LAYERS):
 
 def visual_backprop(spec, params, images):
     """VisualBackProp of the backbone, the same map for every head: [B, heads, H, W]."""
-    acts = conv_activations(params["backbone"], images.astype(jnp.dtype(spec.compute_dtype)))
-    mask = visual_backprop_maps([a.astype(jnp.float32) for a in acts], spec.image_hw)
+    pads = spec.backbone_pads
+    acts = conv_activations(params["backbone"], images.astype(jnp.dtype(spec.compute_dtype)), pads)
+    mask = visual_backprop_maps([a.astype(jnp.float32) for a in acts], spec.image_hw, pads=pads)
     return jnp.broadcast_to(mask[:, None], (mask.shape[0], commands_lib.NUM_HEADS, *mask.shape[1:]))
 
 

@@ -49,6 +49,11 @@ class ModelSpec:
     top_box_dropout: float = 0.0  # training only: chance of removing a head's top box (0: the paper)
     controls: str = "steer"  # one of CONTROLS
     speed_scale: float = 40.0  # km/h: the measured and the predicted speed are in this unit
+    tail_padding: str = "valid"  # `backbone.layer_pads`: 'same' keeps layer 3's grid to the end
+
+    @property
+    def backbone_pads(self):
+        return backbone.layer_pads(self.tail_padding)
 
     @property
     def brakes(self):
@@ -82,14 +87,16 @@ def spec_from_config(model_config, measure_conv=True):
     image_hw = tuple(int(v) for v in model_config.image_hw)
     if len(image_hw) != 2:
         raise ValueError(f"config.model.image_hw={image_hw}: expected (height, width)")
-    feature_hw = backbone.output_hw(image_hw)
+    tail_padding = model_config.get("tail_padding", "valid")
+    pads = backbone.layer_pads(tail_padding)
+    feature_hw = backbone.output_hw(image_hw, pads)
     box_types = roi.check_box_types(model_config.box_types)
     dtype = model_config.compute_dtype
     if dtype not in ("float32", "bfloat16"):
         raise ValueError(f"config.model.compute_dtype={dtype!r}: expected 'float32' or 'bfloat16'")
     boxes = roi.roi_grid(image_hw, box_types)
     conv_impl = conv.resolve(
-        model_config.get("conv_impl", "xla"), backbone.layer_shapes(image_hw), dtype, measure_conv
+        model_config.get("conv_impl", "xla"), backbone.layer_shapes(image_hw, pads=pads), dtype, measure_conv
     )
     roi_grad = model_config.get("roi_grad", "autodiff")
     if roi_grad not in roi.GRADS:
@@ -127,6 +134,7 @@ def spec_from_config(model_config, measure_conv=True):
         top_box_dropout=dropout,
         controls=controls,
         speed_scale=speed_scale,
+        tail_padding=tail_padding,
     )
 
 
@@ -176,7 +184,7 @@ def apply(spec, params, images, commands, dropout_key=None, speed=None):
 def backbone_features(spec, params, images):
     """images [B, H, W, 3] in [0, 1] -> the last conv layer's maps [B, H', W', 64]."""
     images = images.astype(jnp.dtype(spec.compute_dtype))
-    return backbone.apply(params["backbone"], images, spec.conv_impl)
+    return backbone.apply(params["backbone"], images, spec.conv_impl, spec.backbone_pads)
 
 
 def apply_with(spec, params, images, commands, attention_override=None, region_mask=None, speed=None):
