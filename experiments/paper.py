@@ -164,6 +164,10 @@ def get_config(arg=None):
     c.attention_loss.look_agent_share = 0.6
     c.attention_loss.look_far_share = 0.25
     c.attention_loss.look_agent_repeat = 1.0  # a frame with the road user on the route, in the mean
+    # search_weight * KL(t || alpha) of the left and right heads on follow-lane frames, t the
+    # look target with search_far_share of the route's share on its far part (training only).
+    c.attention_loss.search_weight = 0.0
+    c.attention_loss.search_far_share = 0.5
     # 'constant' (the paper) or 'warmup_cosine': linear warm-up over warmup_steps,
     # then cosine decay to learning_rate * final_lr_fraction at the last step.
     c.lr_schedule = "constant"

@@ -195,14 +195,15 @@ def _split(builders, split, drop_noisy):
 
 def _check_looks(config, folders, has_look):
     """A look loss needs look maps: a one-line error when no training frame has one."""
-    weight = config.get("attention_loss", {}).get("look_weight", 0.0)
-    if weight > 0 and not has_look.any():
-        raise ConfigError(
-            f"config.attention_loss.look_weight={weight}: no training frame of "
-            f"{', '.join(map(str, folders))} "
-            "has a look map (the simulator's collector writes them; the CARLA files have none): "
-            "expected look_weight=0 or simulator data"
-        )
+    for name in ("look_weight", "search_weight"):
+        weight = config.get("attention_loss", {}).get(name, 0.0)
+        if weight > 0 and not has_look.any():
+            raise ConfigError(
+                f"config.attention_loss.{name}={weight}: no training frame of "
+                f"{', '.join(map(str, folders))} "
+                "has a look map (the simulator's collector writes them; the CARLA files have none): "
+                f"expected {name}=0 or simulator data"
+            )
 
 
 def _check_target_speeds(config, folders, has_target_speed):

@@ -151,6 +151,26 @@ def look_loss(alpha, target, valid, weight=None):
     return jnp.sum(weight * kl) / jnp.maximum(weight.sum(), 1e-12)
 
 
+SEARCH_HEADS = (commands_lib.HEAD_NAMES.index("left"), commands_lib.HEAD_NAMES.index("right"))
+
+
+def search_loss(alpha_all, commands, target, valid):
+    """Sum over the turn heads (left, right) of the mean KL(target || alpha_h), nats, over the
+    follow-lane frames with a valid target: alpha_all [B, heads, R], commands [B] codes.
+
+    On those frames the turn heads steer nothing; the paper reads them (its claim (c)) as
+    keeping to the road and widening their area until a turning point shows.
+    """
+    follow = (commands_lib.command_to_head(commands) == 0) & valid
+    weight = follow.astype(jnp.float32)
+    log_t = jnp.log(jnp.maximum(target, 1e-12))
+    total = 0.0
+    for head in SEARCH_HEADS:
+        kl = jnp.sum(target * (log_t - jnp.log(jnp.maximum(alpha_all[:, head], 1e-12))), -1)
+        total = total + jnp.sum(weight * kl) / jnp.maximum(weight.sum(), 1.0)
+    return total
+
+
 def agent_frames(look):
     """bool [B]: the frames whose look map [B, 22, 50] shows the road user on the route."""
     return (look == look_codes.ROUTE_AGENT).any((1, 2))
@@ -166,7 +186,9 @@ def attention_terms(config, outputs, batch=None, spec=None):
     head towards `look_target` (look_sharpness, look_agent_share, look_far_share) of the
     batch's look maps, boxes from `spec`: privileged labels, training only. A
     frame that shows the road user on the route counts look_agent_repeat times
-    in that loss's mean (1: as any frame).
+    in that loss's mean (1: as any frame). search_weight scales `search_loss`: on
+    follow-lane frames, the turn heads towards the look target with search_far_share
+    of the route's share on its far part (the look target's other shapes).
     """
     terms = {}
     cfg = config.get("attention_loss")
@@ -185,6 +207,17 @@ def attention_terms(config, outputs, batch=None, spec=None):
         )
         weight = 1.0 + (cfg.get("look_agent_repeat", 1.0) - 1.0) * agent_frames(batch["look"])
         terms["look"] = cfg.look_weight * look_loss(outputs["attention"], target, valid, weight)
+    if cfg.get("search_weight", 0.0) > 0:
+        pooling = look_pooling(spec.boxes_image, spec.image_hw)
+        target, valid = look_target(
+            batch["look"],
+            batch["has_look"],
+            pooling,
+            cfg.look_sharpness,
+            cfg.look_agent_share,
+            cfg.search_far_share,
+        )
+        terms["search"] = cfg.search_weight * search_loss(alpha, batch["command"], target, valid)
     if cfg.get("balance_weight", 0.0) > 0:
         terms["balance"] = cfg.balance_weight * attention_balance(alpha)
     if cfg.get("entropy_weight", 0.0) > 0:
@@ -216,7 +249,7 @@ def check_attention_loss(config):
     if cfg is None:
         return
     weights = ("balance_weight", "entropy_weight", "entropy_floor", "entropy_ceiling", "look_weight",
-               "look_sharpness")  # fmt: skip
+               "look_sharpness", "search_weight")  # fmt: skip
     _check_not_negative(cfg, "attention_loss", weights)
     floor, ceiling = float(cfg.get("entropy_floor", 0.0)), float(cfg.get("entropy_ceiling", 0.0))
     if cfg.get("entropy_weight", 0.0) > 0 and not (0 < floor <= 3.9 or ceiling > 0):
@@ -235,11 +268,11 @@ def check_attention_loss(config):
             f"config.attention_loss.look_agent_repeat={agent_repeat}: expected a count >= 1 "
             "(1: a frame with the road user on the route counts as any frame)"
         )
-    for name in ("look_agent_share", "look_far_share"):
+    for name in ("look_agent_share", "look_far_share", "search_far_share"):
         share = float(cfg.get(name, 0.0))
         if not 0 <= share <= 1:
             raise errors.ConfigError(f"config.attention_loss.{name}={share}: expected a share in [0, 1]")
-    shaped = cfg.get("balance_weight", 0.0) or cfg.get("entropy_weight", 0.0) or cfg.get("look_weight", 0.0)
+    shaped = any(cfg.get(f"{name}_weight", 0.0) for name in ("balance", "entropy", "look", "search"))
     if shaped and config.model.variant == "no_attention":
         raise errors.ConfigError(
             "config.attention_loss: the 'no_attention' variant has no attention to shape; expected 0 weights"

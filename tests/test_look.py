@@ -198,6 +198,37 @@ def test_look_agent_repeat_weighs_the_frames_that_show_the_road_user_on_the_rout
         losses.check_attention_loss(c)
 
 
+def test_search_term_pulls_the_turn_heads_on_follow_lane_frames_only():
+    spec = _spec()
+    c = paper.get_config()
+    c.attention_loss.search_weight = 2.0
+    look, yes = _planted_look(), jnp.ones(2, bool)
+    pooling = losses.look_pooling(spec.boxes_image, spec.image_hw)
+    a = c.attention_loss
+    target, valid = losses.look_target(look, yes, pooling, a.look_sharpness, a.look_agent_share, 0.5)
+    logits = jax.random.normal(jax.random.key(1), (2, 4, 48))
+    batch = {"look": look, "has_look": yes, "command": jnp.array([2, 3])}  # follow lane, then left
+
+    def term(z):
+        alpha = jax.nn.softmax(z)
+        outputs = {"attention_all": alpha, "attention": alpha[:, 0]}
+        return losses.attention_terms(c, outputs, batch, spec)["search"]
+
+    alpha = jax.nn.softmax(logits)
+    want = sum(float(losses.look_loss(alpha[:1, h], target[:1], valid[:1])) for h in (1, 2))
+    np.testing.assert_allclose(float(term(logits)), 2.0 * want, rtol=1e-5)
+    grad = np.asarray(jax.grad(term)(logits))
+    assert grad[0, 1:3].any() and not grad[0, [0, 3]].any()  # the turn heads of the follow frame
+    assert not grad[1].any()  # a turn frame: its turn head steers, the term leaves it alone
+    # At the target the term and its gradient vanish.
+    log_t = jnp.log(jnp.maximum(target[0], 1e-12))
+    at = logits.at[0, 1].set(log_t).at[0, 2].set(log_t)
+    assert float(term(at)) < 1e-5 and float(jnp.abs(jax.grad(term)(at)).max()) < 1e-5
+    c.attention_loss.search_far_share = 1.5
+    with pytest.raises(errors.ConfigError, match="search_far_share=1.5"):
+        losses.check_attention_loss(c)
+
+
 def test_a_look_loss_on_data_without_look_maps_is_one_clear_error(tmp_path):
     synthetic.write_dataset(tmp_path / "src", num_files=2, frames_per_file=12, seed=1)
     c = paper.get_config()
