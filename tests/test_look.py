@@ -275,3 +275,12 @@ def test_look_agent_grid_is_look_agent_sharp_on_the_same_padded_tail():
     assert models.spec_from_config(sharp.model, measure_conv=False).feature_hw == (4, 18)
     grid.model.tail_padding = sharp.model.tail_padding
     assert grid.to_dict() == sharp.to_dict()
+
+
+def test_look_agent_search_is_look_agent_sharp_with_the_search_term():
+    from experiments import look_agent_search, look_agent_sharp
+
+    search, sharp = look_agent_search.get_config(), look_agent_sharp.get_config()
+    assert sharp.attention_loss.search_weight == 0 and search.attention_loss.search_weight == 0.1
+    search.attention_loss.search_weight = 0.0
+    assert search.to_dict() == sharp.to_dict()
