@@ -161,14 +161,8 @@ def search_loss(alpha_all, commands, target, valid):
     On those frames the turn heads steer nothing; the paper reads them (its claim (c)) as
     keeping to the road and widening their area until a turning point shows.
     """
-    follow = (commands_lib.command_to_head(commands) == 0) & valid
-    weight = follow.astype(jnp.float32)
-    log_t = jnp.log(jnp.maximum(target, 1e-12))
-    total = 0.0
-    for head in SEARCH_HEADS:
-        kl = jnp.sum(target * (log_t - jnp.log(jnp.maximum(alpha_all[:, head], 1e-12))), -1)
-        total = total + jnp.sum(weight * kl) / jnp.maximum(weight.sum(), 1.0)
-    return total
+    follow = (commands_lib.command_to_head(commands) == commands_lib.HEAD_NAMES.index("follow")) & valid
+    return sum(look_loss(alpha_all[:, head], target, follow) for head in SEARCH_HEADS)
 
 
 def agent_frames(look):
@@ -195,28 +189,18 @@ def attention_terms(config, outputs, batch=None, spec=None):
     alpha = outputs["attention_all"]
     if cfg is None or alpha is None:
         return terms
-    if cfg.get("look_weight", 0.0) > 0:
+    def target_with(far_share):  # the batch's look target, with this share on the far route
         pooling = look_pooling(spec.boxes_image, spec.image_hw)
-        target, valid = look_target(
-            batch["look"],
-            batch["has_look"],
-            pooling,
-            cfg.look_sharpness,
-            cfg.look_agent_share,
-            cfg.look_far_share,
+        return look_target(
+            batch["look"], batch["has_look"], pooling, cfg.look_sharpness, cfg.look_agent_share, far_share
         )
+
+    if cfg.get("look_weight", 0.0) > 0:
+        target, valid = target_with(cfg.look_far_share)
         weight = 1.0 + (cfg.get("look_agent_repeat", 1.0) - 1.0) * agent_frames(batch["look"])
         terms["look"] = cfg.look_weight * look_loss(outputs["attention"], target, valid, weight)
     if cfg.get("search_weight", 0.0) > 0:
-        pooling = look_pooling(spec.boxes_image, spec.image_hw)
-        target, valid = look_target(
-            batch["look"],
-            batch["has_look"],
-            pooling,
-            cfg.look_sharpness,
-            cfg.look_agent_share,
-            cfg.search_far_share,
-        )
+        target, valid = target_with(cfg.search_far_share)
         terms["search"] = cfg.search_weight * search_loss(alpha, batch["command"], target, valid)
     if cfg.get("balance_weight", 0.0) > 0:
         terms["balance"] = cfg.balance_weight * attention_balance(alpha)

@@ -25,10 +25,9 @@ def conv_activations(backbone_params, images, pads=None):
 
     pads: the spec's `backbone_pads` (None: none, the paper's)."""
     x, out = images, []
-    pads = pads or (0,) * len(backbone.LAYERS)
+    pads = pads or backbone.layer_pads()
     for p, (_, stride, _), pad in zip(backbone_params, backbone.LAYERS, pads, strict=True):
-        x = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0))) if pad else x
-        x = jax.nn.relu(xla_conv.conv(p, x, stride))
+        x = jax.nn.relu(xla_conv.conv(p, backbone.pad_cells(x, pad), stride))
         out.append(x)
     return out
 

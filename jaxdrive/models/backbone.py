@@ -28,7 +28,12 @@ def layer_pads(tail_padding="valid"):
 
 
 def _pads(pads):
-    return (0,) * len(LAYERS) if pads is None else tuple(pads)
+    return layer_pads() if pads is None else tuple(pads)
+
+
+def pad_cells(x, pad):
+    """x [B, H, W, C] with `pad` zero cells on each side of H and W (as it is for pad 0)."""
+    return jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0))) if pad else x
 
 
 def layer_output_hw(image_hw, pads=None):
@@ -82,7 +87,5 @@ def apply(params, images, conv_impl=None, pads=None):
     x = images
     conv_impl = conv_impl or ("xla",) * len(LAYERS)
     for p, (_, stride, _), name, pad in zip(params, LAYERS, conv_impl, _pads(pads), strict=False):
-        if pad:
-            x = jnp.pad(x, ((0, 0), (pad, pad), (pad, pad), (0, 0)))
-        x = conv.conv_relu(p, x, stride, name)
+        x = conv.conv_relu(p, pad_cells(x, pad), stride, name)
     return x
