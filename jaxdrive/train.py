@@ -149,8 +149,11 @@ def train_and_evaluate(config, workdir, raise_on_preemption=False):
                 if not hooks.finite(step, state, datasets, batch, metrics):
                     continue
                 step += 1
-                hooks.after_step(step, state, datasets, metrics, preemption.requested)
-                if preemption.requested:
+                # Read the flag once: a SIGTERM that lands while after_step runs (it writes the
+                # metrics) is seen at the next step, never as a stop without its checkpoint.
+                stop = preemption.requested
+                hooks.after_step(step, state, datasets, metrics, stop)
+                if stop:
                     logging.warning("SIGTERM: checkpointed step %d, stopping", step)
                     break
     finally:
