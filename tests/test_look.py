@@ -284,3 +284,15 @@ def test_look_agent_search_is_look_agent_sharp_with_the_search_term():
     assert sharp.attention_loss.search_weight == 0 and search.attention_loss.search_weight == 0.1
     search.attention_loss.search_weight = 0.0
     assert search.to_dict() == sharp.to_dict()
+
+
+def test_look_data_no_attention_is_look_agent_search_without_attention():
+    from experiments import look_agent_search, look_data_no_attention
+
+    control, search = look_data_no_attention.get_config(), look_agent_search.get_config()
+    assert control.model.variant == "no_attention"
+    losses.check_attention_loss(control)  # no weights left for a variant without attention
+    control.model.variant = search.model.variant
+    for name in look_data_no_attention.ATTENTION_WEIGHTS:
+        control.attention_loss[name] = search.attention_loss[name]
+    assert control.to_dict() == search.to_dict()
