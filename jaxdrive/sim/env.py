@@ -327,7 +327,14 @@ def crossing_gap(state):
         jnp.where(crossing, state.pedestrian_speed, 0.0),
         crossing | standing,
         jnp.append(state.position, state.heading),
+        pedestrian_clearance(sc),
     )
+
+
+def pedestrian_clearance(scenario):
+    """m beyond a car's front and back that pedestrians keep clear (traffic.BODY_CLEARANCE
+    in NoCrash's scenarios, 0 in CoRL2017's, whose tables were driven without it)."""
+    return jnp.where(scenario.pedestrians_pass, traffic.BODY_CLEARANCE, 0.0)
 
 
 def _traffic_step(state):
@@ -356,6 +363,7 @@ def _traffic_step(state):
         movers_active,
         sc.pedestrian_crossing,
         jnp.concatenate([jnp.ones(1, bool), jnp.broadcast_to(~sc.pedestrians_pass, sc.vehicle_active.shape)]),
+        pedestrian_clearance(sc),
     )
     return vehicle_s, vehicle_speed, pedestrian_s
 

@@ -44,6 +44,14 @@ CROSSING_HORIZON, CROSSING_STEP = 8.0, 0.5
 # IN_LANE, as wide as the front corner of a turning car sweeps outside its lane's centre.
 CROSSING_RADIUS = 2.0
 STEP_AHEAD = 1.2  # m along its path: where a pedestrian looks for a car in its way
+# m: where pedestrians keep clear (NoCrash's scenarios), how much farther from a car's front and
+# back than its body: the collision's pedestrian radius (0.3 m, infractions.PEDESTRIAN_RADIUS)
+# and a margin, so one passing a stopped car's bumper never touches it. CoRL2017's pedestrians
+# keep the body's length (0), as its tables were driven.
+BODY_CLEARANCE = 0.4
+CAR_HALF_LENGTH, CAR_HALF_WIDTH = dynamics.LENGTH / 2, dynamics.WIDTH / 2
+BODY_ACROSS = CAR_HALF_WIDTH + 0.3  # m from a car's axis: a pedestrian's centre this close is in its way
+CORRIDOR_ACROSS = BODY_ACROSS + 0.2  # m: a pedestrian ahead of the car this close to its axis is in its way
 
 
 # --- paths (numpy, once per scenario) -------------------------------------------
@@ -252,22 +260,24 @@ def vehicles_step(path, s, speed, active, vehicle_gap, pedestrian_gap):
     return jnp.minimum(s + new_speed * dynamics.DT, end), new_speed
 
 
-def _next_step_in_body(xy_next, vehicle_pose):
+def _next_step_in_body(xy_next, vehicle_pose, clearance=0.0):
     """(along [P, M], across [P, M], into_body [P, M]) of where pedestrians step next, per vehicle.
 
     xy_next [P, 2]; vehicle_pose [M, 3]. along and across are in the vehicle's
-    frame (m); into_body: that place is in the vehicle's body (not the bumper:
-    a pedestrian may pass in front).
+    frame (m); into_body: that place is in the vehicle's body, lengthened by
+    `clearance` m at the front and the back (0: the bare body, so a pedestrian
+    may brush past the bumper; BODY_CLEARANCE: clear of it).
     """
     rel = xy_next[:, None] - vehicle_pose[None, :, :2]  # [P, M, 2]
     c, sn = jnp.cos(vehicle_pose[:, 2]), jnp.sin(vehicle_pose[:, 2])
     along = rel[..., 0] * c + rel[..., 1] * sn
     across = jnp.abs(-rel[..., 0] * sn + rel[..., 1] * c)
-    return along, across, (jnp.abs(along) < 2.3) & (across < 1.0 + 0.3)
+    return along, across, (jnp.abs(along) < CAR_HALF_LENGTH + clearance) & (across < BODY_ACROSS)
 
 
 def pedestrians_step(
-    path, s, speed, active, vehicle_pose, vehicle_speed, vehicle_active, crossing=None, body_holds=None
+    path, s, speed, active, vehicle_pose, vehicle_speed, vehicle_active, crossing=None, body_holds=None,
+    clearance=0.0,
 ):
     """Advances the pedestrians: s [P] after one step (speed [P] m/s is their walking pace).
 
@@ -279,12 +289,13 @@ def pedestrians_step(
     vehicle, only for a vehicle's body in their way. body_holds [M] (None:
     all): the vehicles whose body is in a pedestrian's way; a pedestrian walks
     on through the others (NoCrash's scenarios: only the driven car's, so no
-    pedestrian and stopped vehicle wait for each other for good).
+    pedestrian and stopped vehicle wait for each other for good). clearance (m,
+    `_next_step_in_body`): how far beyond a body's front and back they keep.
     """
     if path.shape[0] == 0:
         return s
     xy_next, _ = path_pose(path, s + STEP_AHEAD)
-    along, across, into_body = _next_step_in_body(xy_next, vehicle_pose)
+    along, across, into_body = _next_step_in_body(xy_next, vehicle_pose, clearance)
     # In front of a moving car, within the distance it covers in 2 s (plus its half length).
     reach = 2.3 + 2.0 * vehicle_speed[None] + 1.0
     near_moving = (along > -2.5) & (along < reach) & (across < 2.2) & (vehicle_speed > 0.5)[None]
@@ -306,7 +317,7 @@ def _points_on_paths(path, s):
     return a + f * (b - a)
 
 
-def crossing_gap(look, path, s, speed, crossing, car_pose):
+def crossing_gap(look, path, s, speed, crossing, car_pose, clearance=0.0):
     """Distance ahead (m) to where a crossing pedestrian will be, within CROSSING_HORIZON s; inf if none.
 
     look [K, 2]: the car's lookahead points (LOOKAHEAD m ahead); path [P, R, 2],
@@ -314,17 +325,21 @@ def crossing_gap(look, path, s, speed, crossing, car_pose):
     (crossing pedestrians never wait for traffic, so they will be at
     s + speed t; a speed of 0 reads where one is now); car_pose [3]: the car
     (x, y, yaw). The gap is the first lookahead point that one of their places
-    over the horizon comes within CROSSING_RADIUS m of. A pedestrian beside the car (not
-    ahead of its front) whose next step is into the car's body waits for the
-    car (pedestrians_step), so it is left out: the car goes on and clears its
-    way, or the two would wait for each other.
+    over the horizon comes within CROSSING_RADIUS m of. A pedestrian whose next step
+    is into the car's body (with `clearance`, as pedestrians_step reads it) waits
+    for the car, so where it is not in the car's way ahead (beside the car, or
+    ahead of the front but off to the side, as at a front corner) it is left
+    out: the car goes on and clears its way, or the two would wait for each
+    other. One in the way ahead (in front of the body, within CORRIDOR_ACROSS of
+    its axis) still stops the car.
     """
     if path.shape[0] == 0:
         return jnp.float32(jnp.inf)
     xy, _ = path_pose(path, s)
     xy_next, _ = path_pose(path, s + STEP_AHEAD)
-    beside = _next_step_in_body(xy, car_pose[None])[0][:, 0] < 2.3
-    held = _next_step_in_body(xy_next, car_pose[None])[2][:, 0] & beside
+    along, across, _ = _next_step_in_body(xy, car_pose[None])
+    in_the_way = (along[:, 0] >= CAR_HALF_LENGTH) & (across[:, 0] < CORRIDOR_ACROSS)
+    held = _next_step_in_body(xy_next, car_pose[None], clearance)[2][:, 0] & ~in_the_way
     times = jnp.asarray(np.arange(0.0, CROSSING_HORIZON + 1e-6, CROSSING_STEP, dtype=np.float32))
     future = _points_on_paths(path, s[:, None] + speed[:, None] * times[None])  # [P, T, 2]
     d2 = _squared_distances(look, future.reshape(-1, 2)).reshape(look.shape[0], -1, times.shape[0])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxdrive.evaluation import closed_loop, suites
-from jaxdrive.sim import dynamics, env, expert, nocrash, scenarios, traffic, weather, world
+from jaxdrive.sim import dynamics, env, expert, infractions, nocrash, scenarios, traffic, weather, world
 from jaxdrive.sim import route as route_lib
 from jaxdrive.sim import town as town_lib
 
@@ -249,3 +249,60 @@ def test_the_expert_stops_short_of_a_crossing_pedestrian_and_goes_on_once_it_has
     assert along[-1] > 25.0 + dynamics.LENGTH
     passed = np.nonzero(along > 25.0)[0][0]
     assert across[passed] > 2.0
+
+
+def _walk(path, s, car, clearance, steps=60):
+    """A pedestrian's centres [steps, 2] walking `path` [1, R, 2] at 1.3 m/s past the stopped `car` [1, 3]."""
+    centres = []
+    for _ in range(steps):
+        s = traffic.pedestrians_step(
+            path, s, jnp.asarray([1.3]), jnp.asarray([True]), car, jnp.asarray([0.0]), jnp.asarray([True]),
+            crossing=jnp.asarray([True]), clearance=clearance,
+        )  # fmt: skip
+        centres.append(traffic.path_pose(path, s)[0][0])
+    return np.asarray(centres)
+
+
+def test_a_pedestrian_passing_a_stopped_car_keeps_clear_of_its_bumper_in_nocrash_only():
+    # A crossing pedestrian walks across the road 0.2 m in front of a stopped car's front face,
+    # closer than its collision radius: in NoCrash's scenarios it waits, clear of the bumper.
+    car = jnp.asarray([[0.0, 0.0, 0.0]])
+    front = dynamics.LENGTH / 2 + 0.2
+    path = jnp.asarray([[front, 4.0]]) + jnp.arange(20.0)[None, :, None] * jnp.asarray([0.0, -1.0])
+    half = jnp.asarray(infractions.CAR_HALF)
+
+    def touches(centres):
+        hits = infractions.circle_hits_box(
+            jnp.asarray(centres), infractions.PEDESTRIAN_RADIUS, jnp.zeros(2), half, 0.0
+        )
+        return bool(np.asarray(hits).any())
+
+    nocrash_walk = _walk(path, jnp.asarray([0.0]), car, traffic.BODY_CLEARANCE)
+    corl2017_walk = _walk(path, jnp.asarray([0.0]), car, 0.0)
+    assert not touches(nocrash_walk) and nocrash_walk[-1, 1] > 0.5  # it waits beside the corner
+    assert touches(corl2017_walk)  # CoRL2017's pedestrians (as its tables were driven) brush past
+    for sc in (nocrash.scenario("regular", "town2", 3, 0), scenarios.benchmark_scenario("navigation_dynamic", "town1", 1, 0)):
+        expected = traffic.BODY_CLEARANCE if sc.pedestrians_pass else 0.0
+        assert float(env.pedestrian_clearance(sc)) == pytest.approx(expected)
+
+
+def test_a_pedestrian_waiting_at_the_car_s_front_corner_does_not_hold_the_car_one_in_front_does():
+    # The car at the origin facing +x, its lookahead points on the x axis. A crossing pedestrian
+    # whose next step is into the car's body waits for it (pedestrians_step), so the car goes on
+    # unless the pedestrian stands in its way ahead.
+    car = jnp.asarray([0.0, 0.0, 0.0])
+    look = jnp.stack([jnp.asarray(traffic.LOOKAHEAD), jnp.zeros_like(jnp.asarray(traffic.LOOKAHEAD))], -1)
+
+    def gap(start, direction):
+        path = jnp.asarray([start]) + jnp.arange(20.0)[None, :, None] * jnp.asarray([direction])
+        return float(traffic.crossing_gap(
+            look, path, jnp.asarray([0.0]), jnp.asarray([0.0]), jnp.asarray([True]), car, traffic.BODY_CLEARANCE
+        ))  # fmt: skip
+
+    # At the front left corner (0.5 m ahead of the front, 1.8 m to the side, within the crossing
+    # radius of the first lookahead point), walking into the car's side: left out.
+    assert gap([2.8, 1.8], [-0.6, -0.8]) == float("inf")
+    # The same pedestrian walking away from the body does not wait for it, and is read.
+    assert gap([2.8, 1.8], [0.0, 1.0]) == traffic.LOOKAHEAD[0]
+    # In front of the car, walking into its front: it waits, in the car's way, and holds it.
+    assert gap([3.6, 0.5], [-1.0, 0.0]) == traffic.LOOKAHEAD[0]
