@@ -281,9 +281,10 @@ def test_a_pedestrian_passing_a_stopped_car_keeps_clear_of_its_bumper_in_nocrash
     corl2017_walk = _walk(path, jnp.asarray([0.0]), car, 0.0)
     assert not touches(nocrash_walk) and nocrash_walk[-1, 1] > 0.5  # it waits beside the corner
     assert touches(corl2017_walk)  # CoRL2017's pedestrians (as its tables were driven) brush past
-    for sc in (nocrash.scenario("regular", "town2", 3, 0), scenarios.benchmark_scenario("navigation_dynamic", "town1", 1, 0)):
-        expected = traffic.BODY_CLEARANCE if sc.pedestrians_pass else 0.0
-        assert float(env.pedestrian_clearance(sc)) == pytest.approx(expected)
+    nocrash_sc = nocrash.scenario("regular", "town2", 3, 0)
+    corl2017_sc = scenarios.benchmark_scenario("navigation_dynamic", "town1", 1, 0)
+    assert float(env.pedestrian_clearance(nocrash_sc)) == pytest.approx(traffic.BODY_CLEARANCE)
+    assert float(env.pedestrian_clearance(corl2017_sc)) == 0.0
 
 
 def test_a_pedestrian_waiting_at_the_car_s_front_corner_does_not_hold_the_car_one_in_front_does():
@@ -295,9 +296,8 @@ def test_a_pedestrian_waiting_at_the_car_s_front_corner_does_not_hold_the_car_on
 
     def gap(start, direction):
         path = jnp.asarray([start]) + jnp.arange(20.0)[None, :, None] * jnp.asarray([direction])
-        return float(traffic.crossing_gap(
-            look, path, jnp.asarray([0.0]), jnp.asarray([0.0]), jnp.asarray([True]), car, traffic.BODY_CLEARANCE
-        ))  # fmt: skip
+        still, one = jnp.asarray([0.0]), jnp.asarray([True])
+        return float(traffic.crossing_gap(look, path, still, still, one, car, traffic.BODY_CLEARANCE))
 
     # At the front left corner (0.5 m ahead of the front, 1.8 m to the side, within the crossing
     # radius of the first lookahead point), walking into the car's side: left out.
