@@ -304,7 +304,7 @@ def traffic_gaps(state):
     )
     agents = jnp.concatenate([state.position[None], vpose[:, :2]])
     active = jnp.concatenate([jnp.ones(1, bool), sc.vehicle_active])
-    return traffic.gaps(look, agents, active, ppose[:, :2], sc.pedestrian_active)
+    return traffic.gaps(look, agents, active, ppose[:, :2], sc.pedestrian_active, sc.pedestrians_pass)
 
 
 def crossing_gap(state):

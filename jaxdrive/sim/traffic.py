@@ -200,7 +200,16 @@ def _squared_distances(p, q):
     return dx * dx + dy * dy
 
 
-def gaps(look, agent_xy, agent_active, pedestrian_xy, pedestrian_active):
+def _rings(yields):
+    """bool [A, A]: i and j wait, through a chain of vehicles each yielding to the next, for
+    each other (a ring of yields); yields [A, A] is i yields to j."""
+    reach = yields
+    for _ in range(max(1, int(np.ceil(np.log2(max(yields.shape[0], 2)))))):
+        reach = reach | ((reach.astype(jnp.float32) @ reach.astype(jnp.float32)) > 0)
+    return reach & reach.T
+
+
+def gaps(look, agent_xy, agent_active, pedestrian_xy, pedestrian_active, break_rings=False):
     """Distance ahead (m) to the nearest vehicle and pedestrian each vehicle must stop for.
 
     look [A, K, 2]: each vehicle's lookahead points; agent_xy [A, 2], agent_active [A]
@@ -212,7 +221,11 @@ def gaps(look, agent_xy, agent_active, pedestrian_xy, pedestrian_active):
     yields (ties: the higher index). A leader's body is 0 m from the conflict
     with its follower's lookahead, so followers keep behind leaders, and at a
     crossing whoever is nearer goes first: the rule is asymmetric, so two
-    vehicles never wait for each other.
+    vehicles never wait for each other. Three or more can, each yielding to
+    the next in a ring at a junction; with break_rings (NoCrash's scenarios)
+    the lowest-indexed vehicle of a ring goes where no body of the ring lies
+    on its path (it waited for their lookahead, not for them), and the ring
+    opens. Without it the yields are as above (CoRL2017's tables).
     """
     a = agent_xy.shape[0]
     ahead = look[:, 0] - agent_xy
@@ -230,6 +243,14 @@ def gaps(look, agent_xy, agent_active, pedestrian_xy, pedestrian_active):
     index = jnp.arange(a)
     farther = (first > first.T) | ((first == first.T) & (index[None, :] < index[:, None]))
     yields = jnp.isfinite(first) & farther
+    # Where the bodies (rear and centre) of the others lie on each vehicle's path.
+    on_body = (d2.reshape(a, kp, a, kp)[..., :2] < CONFLICT**2).any((1, 3)) & pair  # [i, j]
+    ring = _rings(yields)
+    in_ring = ring.any(1)
+    lowest = jnp.where(ring | jnp.eye(a, dtype=bool), index[None, :], a).min(1) == index
+    free = ~(ring & yields & on_body).any(1)
+    release = break_rings & in_ring & lowest & free  # [i]: goes, ignoring its ring
+    yields = yields & ~(release[:, None] & ring)
     vehicle_gap = jnp.where(yields, first, jnp.inf).min(1)
     if pedestrian_xy.shape[0] == 0:
         return vehicle_gap, jnp.full(a, jnp.inf)

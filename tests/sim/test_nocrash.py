@@ -306,3 +306,31 @@ def test_a_pedestrian_waiting_at_the_car_s_front_corner_does_not_hold_the_car_on
     assert gap([2.8, 1.8], [0.0, 1.0]) == traffic.LOOKAHEAD[0]
     # In front of the car, walking into its front: it waits, in the car's way, and holds it.
     assert gap([3.6, 0.5], [-1.0, 0.0]) == traffic.LOOKAHEAD[0]
+
+
+def _pinwheel(radius, twist):
+    """Three vehicles `radius` m from a junction's centre, 120 degrees apart, each heading at the
+    centre turned by `twist` degrees: each one's lookahead crosses the next one's path nearer
+    the next, so each yields to the next, in a ring."""
+    xy, look = [], []
+    for i in range(3):
+        angle = np.deg2rad(120 * i)
+        position = radius * np.array([np.cos(angle), np.sin(angle)])
+        heading = angle + np.pi + np.deg2rad(twist)
+        xy.append(position)
+        look.append(position + traffic.LOOKAHEAD[:, None] * np.array([np.cos(heading), np.sin(heading)]))
+    return jnp.asarray(np.array(look), jnp.float32), jnp.asarray(np.array(xy), jnp.float32)
+
+
+def test_a_ring_of_vehicles_waiting_for_each_other_opens_in_nocrash_only():
+    nobody = (jnp.zeros((0, 2)), jnp.zeros(0, bool))
+    look, xy = _pinwheel(8.0, 10.0)
+    ring = np.asarray(traffic.gaps(look, xy, jnp.ones(3, bool), *nobody)[0])
+    opened = np.asarray(traffic.gaps(look, xy, jnp.ones(3, bool), *nobody, break_rings=True)[0])
+    assert np.isfinite(ring).all()  # each waits for the next, for good
+    assert opened[0] == np.inf and np.array_equal(opened[1:], ring[1:])  # the lowest index goes
+    # Closer in, a vehicle of the ring has its body on the first one's path: the ring stays.
+    look, xy = _pinwheel(6.0, 20.0)
+    ring = np.asarray(traffic.gaps(look, xy, jnp.ones(3, bool), *nobody)[0])
+    kept = np.asarray(traffic.gaps(look, xy, jnp.ones(3, bool), *nobody, break_rings=True)[0])
+    assert np.isfinite(ring).all() and np.array_equal(kept, ring)
