@@ -253,14 +253,14 @@ def test_the_expert_stops_short_of_a_crossing_pedestrian_and_goes_on_once_it_has
 
 def _walk(path, s, car, clearance, steps=60):
     """A pedestrian's centres [steps, 2] walking `path` [1, R, 2] at 1.3 m/s past the stopped `car` [1, 3]."""
-    centres = []
-    for _ in range(steps):
+    def step(s, _):
         s = traffic.pedestrians_step(
             path, s, jnp.asarray([1.3]), jnp.asarray([True]), car, jnp.asarray([0.0]), jnp.asarray([True]),
             crossing=jnp.asarray([True]), clearance=clearance,
         )  # fmt: skip
-        centres.append(traffic.path_pose(path, s)[0][0])
-    return np.asarray(centres)
+        return s, traffic.path_pose(path, s)[0][0]
+
+    return np.asarray(jax.lax.scan(step, s, None, length=steps)[1])
 
 
 def test_a_pedestrian_passing_a_stopped_car_keeps_clear_of_its_bumper_in_nocrash_only():
