@@ -296,3 +296,13 @@ def test_look_data_no_attention_is_look_agent_search_without_attention():
     for name in look_data_no_attention.ATTENTION_WEIGHTS:
         control.attention_loss[name] = search.attention_loss[name]
     assert control.to_dict() == search.to_dict()
+
+
+def test_look_agent_grid_search_is_both_levers():
+    from experiments import look_agent_grid, look_agent_grid_search, look_agent_search
+
+    both, grid, search = (m.get_config() for m in (look_agent_grid_search, look_agent_grid, look_agent_search))
+    assert both.model.to_dict() == grid.model.to_dict()
+    assert both.attention_loss.to_dict() == search.attention_loss.to_dict()
+    both.model.tail_padding = search.model.tail_padding
+    assert both.to_dict() == search.to_dict()
