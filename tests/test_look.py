@@ -298,11 +298,12 @@ def test_look_data_no_attention_is_look_agent_search_without_attention():
     assert control.to_dict() == search.to_dict()
 
 
-def test_look_agent_grid_search_is_both_levers():
-    from experiments import look_agent_grid, look_agent_grid_search, look_agent_search
+def test_look_agent_dense_grid_is_look_agent_dense_with_the_grid_and_the_search_term():
+    from experiments import look_agent_dense, look_agent_dense_grid
 
-    both, grid, search = (m.get_config() for m in (look_agent_grid_search, look_agent_grid, look_agent_search))
-    assert both.model.to_dict() == grid.model.to_dict()
-    assert both.attention_loss.to_dict() == search.attention_loss.to_dict()
-    both.model.tail_padding = search.model.tail_padding
-    assert both.to_dict() == search.to_dict()
+    both, dense = look_agent_dense_grid.get_config(), look_agent_dense.get_config()
+    assert both.model.tail_padding == "same" and both.attention_loss.search_weight == 0.1
+    assert dense.attention_loss.entropy_weight == 0 == both.attention_loss.entropy_weight
+    both.model.tail_padding = dense.model.tail_padding
+    both.attention_loss.search_weight = dense.attention_loss.search_weight
+    assert both.to_dict() == dense.to_dict()
