@@ -12,13 +12,12 @@ data held equal.
 """
 
 from experiments import look_agent_search
-
-ATTENTION_WEIGHTS = ("look_weight", "search_weight", "balance_weight", "entropy_weight")
+from jaxdrive import losses
 
 
 def get_config(arg=None):
     config = look_agent_search.get_config(arg)
     config.model.variant = "no_attention"
-    for name in ATTENTION_WEIGHTS:
+    for name in losses.SHAPING_WEIGHTS:
         config.attention_loss[name] = 0.0
     return config

@@ -227,6 +227,10 @@ def check_control_loss(config):
     _check_not_negative(cfg, "control_loss", weights)
 
 
+# The config.attention_loss weights of the terms that shape the attention (`attention_terms`).
+SHAPING_WEIGHTS = ("balance_weight", "entropy_weight", "look_weight", "search_weight")
+
+
 def check_attention_loss(config):
     """Raises a one-line ConfigError for a bad config.attention_loss value."""
     cfg = config.get("attention_loss")
@@ -256,7 +260,7 @@ def check_attention_loss(config):
         share = float(cfg.get(name, 0.0))
         if not 0 <= share <= 1:
             raise errors.ConfigError(f"config.attention_loss.{name}={share}: expected a share in [0, 1]")
-    shaped = any(cfg.get(f"{name}_weight", 0.0) for name in ("balance", "entropy", "look", "search"))
+    shaped = any(cfg.get(name, 0.0) for name in SHAPING_WEIGHTS)
     if shaped and config.model.variant == "no_attention":
         raise errors.ConfigError(
             "config.attention_loss: the 'no_attention' variant has no attention to shape; expected 0 weights"

@@ -293,7 +293,7 @@ def test_look_data_no_attention_is_look_agent_search_without_attention():
     assert control.model.variant == "no_attention"
     losses.check_attention_loss(control)  # no weights left for a variant without attention
     control.model.variant = search.model.variant
-    for name in look_data_no_attention.ATTENTION_WEIGHTS:
+    for name in losses.SHAPING_WEIGHTS:
         control.attention_loss[name] = search.attention_loss[name]
     assert control.to_dict() == search.to_dict()
 

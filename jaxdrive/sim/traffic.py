@@ -22,7 +22,7 @@ a handful of vectorised distance tests:
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdrive.sim import dynamics
+from jaxdrive.sim import dynamics, infractions
 from jaxdrive.sim import route as route_lib
 from jaxdrive.sim import town as town_lib
 
@@ -45,12 +45,13 @@ CROSSING_HORIZON, CROSSING_STEP = 8.0, 0.5
 CROSSING_RADIUS = 2.0
 STEP_AHEAD = 1.2  # m along its path: where a pedestrian looks for a car in its way
 # m: where pedestrians keep clear (NoCrash's scenarios), how much farther from a car's front and
-# back than its body: the collision's pedestrian radius (0.3 m, infractions.PEDESTRIAN_RADIUS)
+# back than its body: the collision's pedestrian radius (infractions.PEDESTRIAN_RADIUS, 0.3 m)
 # and a margin, so one passing a stopped car's bumper never touches it. CoRL2017's pedestrians
 # keep the body's length (0), as its tables were driven.
 BODY_CLEARANCE = 0.4
-CAR_HALF_LENGTH, CAR_HALF_WIDTH = dynamics.LENGTH / 2, dynamics.WIDTH / 2
-BODY_ACROSS = CAR_HALF_WIDTH + 0.3  # m from a car's axis: a pedestrian's centre this close is in its way
+CAR_HALF_LENGTH, CAR_HALF_WIDTH = infractions.CAR_HALF
+# m from a car's axis: a pedestrian's centre this close is in its way (the collision's reach).
+BODY_ACROSS = CAR_HALF_WIDTH + infractions.PEDESTRIAN_RADIUS
 CORRIDOR_ACROSS = BODY_ACROSS + 0.2  # m: a pedestrian ahead of the car this close to its axis is in its way
 
 
@@ -246,10 +247,9 @@ def gaps(look, agent_xy, agent_active, pedestrian_xy, pedestrian_active, break_r
     # Where the bodies (rear and centre) of the others lie on each vehicle's path.
     on_body = (d2.reshape(a, kp, a, kp)[..., :2] < CONFLICT**2).any((1, 3)) & pair  # [i, j]
     ring = _rings(yields)
-    in_ring = ring.any(1)
     lowest = jnp.where(ring | jnp.eye(a, dtype=bool), index[None, :], a).min(1) == index
     free = ~(ring & yields & on_body).any(1)
-    release = break_rings & in_ring & lowest & free  # [i]: goes, ignoring its ring
+    release = break_rings & lowest & free  # [i]: goes, ignoring its ring (a row of False if none)
     yields = yields & ~(release[:, None] & ring)
     vehicle_gap = jnp.where(yields, first, jnp.inf).min(1)
     if pedestrian_xy.shape[0] == 0:
@@ -318,7 +318,7 @@ def pedestrians_step(
     xy_next, _ = path_pose(path, s + STEP_AHEAD)
     along, across, into_body = _next_step_in_body(xy_next, vehicle_pose, clearance)
     # In front of a moving car, within the distance it covers in 2 s (plus its half length).
-    reach = 2.3 + 2.0 * vehicle_speed[None] + 1.0
+    reach = CAR_HALF_LENGTH + 2.0 * vehicle_speed[None] + 1.0
     near_moving = (along > -2.5) & (along < reach) & (across < 2.2) & (vehicle_speed > 0.5)[None]
     holds = vehicle_active if body_holds is None else vehicle_active & body_holds
     into = (into_body & holds[None]).any(1)
