@@ -127,6 +127,9 @@ def get_config(arg=None):
     # steer-only model's speed controller holds in the closed loop: 10, CARLA 0.8's
     # CoRL2017 agents'. A braking driver may cruise faster (NoCrash's agents do).
     c.data.sim.cruise_speed = 10.0
+    # The look maps also carry the sidewalk and the lane markings ahead (sim.look.look_map's
+    # ground codes), for a look target of the straight head (attention_loss.straight_ground_share).
+    c.data.sim.look_ground = False
 
     # DAgger (Ross et al. 2011): after training, the model drives while the
     # expert labels every state it visits; the labelled frames join the data
@@ -168,6 +171,9 @@ def get_config(arg=None):
     # look target with search_far_share of the route's share on its far part (training only).
     c.attention_loss.search_weight = 0.0
     c.attention_loss.search_far_share = 0.5
+    # On straight-command frames, this share of the look target on the right sidewalk and the
+    # lane markings (losses.ground_target; needs data.sim.look_ground), the paper's claim (d).
+    c.attention_loss.straight_ground_share = 0.0
     # 'constant' (the paper) or 'warmup_cosine': linear warm-up over warmup_steps,
     # then cosine decay to learning_rate * final_lr_fraction at the last step.
     c.lr_schedule = "constant"

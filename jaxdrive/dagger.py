@@ -88,4 +88,5 @@ def collect_round(config, rounds, k, predictor, params, progress=True):
             progress=progress,
             traffic=sim.get("traffic", "corl2017"),
             cruise_speed=sim.get("cruise_speed"),
+            look_ground=bool(sim.get("look_ground", False)),
         )

@@ -86,6 +86,7 @@ def _collect_sim(sim, out):
         batch_size=sim.batch_episodes,
         noise_share=sim.get("noise_share", sim_data.sim_collect.NOISE_SHARE),
         cruise_speed=sim.get("cruise_speed"),
+        look_ground=bool(sim.get("look_ground", False)),
     )
     if routes != "coverage":
         traffic = sim.get("traffic", "corl2017")

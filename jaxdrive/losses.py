@@ -141,6 +141,45 @@ def look_target(look, has_look, pooling, sharpness=2.0, agent_share=0.6, far_sha
     return target, has_look & (mix.sum(-1) > 0)
 
 
+STRAIGHT = commands_lib.HEAD_NAMES.index("straight")
+
+
+def ground_target(look, pooling, sharpness=2.0):
+    """What the paper's straight head looks at (its claim (d)), from the look map's ground codes:
+    (target [B, R], present [B]).
+
+    Two parts, each scoring a box as `look_target`'s do: the sidewalk cells of the frame's
+    right half, and the lane-marking cells; mixed equally over the parts in view. present:
+    the frame's map shows either part (a map drawn without the ground shows none).
+    """
+    flat = look.reshape(look.shape[0], -1)
+    right = np.zeros(LOOK_SHAPE, bool)
+    right[:, LOOK_SHAPE[1] // 2 :] = True
+    masks = ((flat == look_codes.SIDEWALK) & jnp.asarray(right.reshape(-1)), flat == look_codes.MARKING)
+    parts, present = [], []
+    for mask in masks:
+        weight = (mask.astype(jnp.float32) @ jnp.asarray(pooling).T) ** sharpness  # [B, R]
+        total = weight.sum(-1, keepdims=True)
+        parts.append(weight / jnp.maximum(total, 1e-12))
+        present.append(total[:, 0] > 0)
+    present = jnp.stack(present, -1).astype(jnp.float32)  # [B, 2]
+    mix = present / jnp.maximum(present.sum(-1, keepdims=True), 1.0)
+    return jnp.einsum("bk,kbr->br", mix, jnp.stack(parts)), present.sum(-1) > 0
+
+
+def straight_look_target(target, valid, look, commands, pooling, sharpness, share):
+    """The look target with `share` of it moved, on straight-command frames, onto
+    `ground_target`: (target [B, R], valid [B]). Elsewhere, and where the frame shows no
+    ground part, the target is unchanged; share 0 is `look_target`'s."""
+    ground, present = ground_target(look, pooling, sharpness)
+    straight = commands_lib.command_to_head(commands) == STRAIGHT
+    own = jnp.where(valid, 1.0 - share, 0.0)[:, None]  # no route in view: the ground alone
+    mixed = own * target + share * ground
+    mixed = mixed / jnp.maximum(mixed.sum(-1, keepdims=True), 1e-12)
+    use = (straight & present)[:, None]
+    return jnp.where(use, mixed, target), valid | (straight & present)
+
+
 def look_loss(alpha, target, valid, weight=None):
     """Weighted mean KL(target || alpha) over the valid frames, nats: alpha [B, R] is the command's head.
 
@@ -180,7 +219,9 @@ def attention_terms(config, outputs, batch=None, spec=None):
     head towards `look_target` (look_sharpness, look_agent_share, look_far_share) of the
     batch's look maps, boxes from `spec`: privileged labels, training only. A
     frame that shows the road user on the route counts look_agent_repeat times
-    in that loss's mean (1: as any frame). search_weight scales `search_loss`: on
+    in that loss's mean (1: as any frame); on straight-command frames,
+    straight_ground_share of that target is `ground_target`'s (the right sidewalk
+    and the lane markings). search_weight scales `search_loss`: on
     follow-lane frames, the turn heads towards the look target with search_far_share
     of the route's share on its far part (the look target's other shapes).
     """
@@ -197,6 +238,13 @@ def attention_terms(config, outputs, batch=None, spec=None):
 
     if cfg.get("look_weight", 0.0) > 0:
         target, valid = target_with(cfg.look_far_share)
+        if cfg.get("straight_ground_share", 0.0) > 0:
+            pooling = look_pooling(spec.boxes_image, spec.image_hw)
+            target, valid = straight_look_target(
+                target, valid, batch["look"], batch["command"], pooling, cfg.look_sharpness,
+                cfg.straight_ground_share,
+            )  # fmt: skip
+            valid &= batch["has_look"]
         weight = 1.0 + (cfg.get("look_agent_repeat", 1.0) - 1.0) * agent_frames(batch["look"])
         terms["look"] = cfg.look_weight * look_loss(outputs["attention"], target, valid, weight)
     if cfg.get("search_weight", 0.0) > 0:
@@ -256,10 +304,22 @@ def check_attention_loss(config):
             f"config.attention_loss.look_agent_repeat={agent_repeat}: expected a count >= 1 "
             "(1: a frame with the road user on the route counts as any frame)"
         )
-    for name in ("look_agent_share", "look_far_share", "search_far_share"):
+    for name in ("look_agent_share", "look_far_share", "search_far_share", "straight_ground_share"):
         share = float(cfg.get(name, 0.0))
         if not 0 <= share <= 1:
             raise errors.ConfigError(f"config.attention_loss.{name}={share}: expected a share in [0, 1]")
+    ground = float(cfg.get("straight_ground_share", 0.0))
+    if ground > 0 and not cfg.get("look_weight", 0.0) > 0:
+        raise errors.ConfigError(
+            f"config.attention_loss.straight_ground_share={ground} shapes the look loss's target: "
+            "expected look_weight > 0"
+        )
+    sim = config.get("data", {}).get("sim", {})
+    if ground > 0 and config.data.get("source") == "sim" and not sim.get("look_ground", False):
+        raise errors.ConfigError(
+            f"config.attention_loss.straight_ground_share={ground} reads the look maps' sidewalk and "
+            "lane-marking codes: expected config.data.sim.look_ground=True (and its own data folder)"
+        )
     shaped = any(cfg.get(name, 0.0) for name in SHAPING_WEIGHTS)
     if shaped and config.model.variant == "no_attention":
         raise errors.ConfigError(

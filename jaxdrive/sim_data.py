@@ -184,20 +184,23 @@ def collect(
     progress=True,
     traffic="corl2017",
     cruise_speed=None,
+    look_ground=False,
 ):
     """Writes the expert's files to `out` (module docstring); returns the paths written this run.
 
     traffic: the random walks' (`TRAFFIC`); the coverage episodes keep their own.
     cruise_speed: the expert's speed on a clear road, km/h (None: 10, dynamics.CRUISE_SPEED).
+    look_ground: the look maps carry the sidewalk and lane-marking codes (`look.look_map`).
     """
     weathers = _check(town, weathers, frames_per_file, routes, traffic)
     cruise_speed = scenarios.check_cruise_speed(cruise_speed)
     chunk_kw = {"noise_share": float(noise_share), "supersample": supersample}
+    chunk_kw["look_ground"] = bool(look_ground)
     made_with = dict(town=town, weathers=list(weathers), seed=int(seed), routes=routes,
                      noise_share=float(noise_share), supersample=int(supersample),
                      frames_per_file=int(frames_per_file),
                      files_per_episode=1 if routes == "coverage" else int(files_per_episode),
-                     look_map=look.DEFINITION)  # fmt: skip
+                     look_map=look.definition(look_ground))  # fmt: skip
     made_with["traffic"] = "corl2017" if routes == "coverage" else traffic
     made_with["cruise_speed"] = dynamics.CRUISE_KMH if cruise_speed is None else cruise_speed
     _check_collection(Path(out), made_with)
@@ -268,6 +271,7 @@ def dagger_round(
     progress=True,
     traffic="corl2017",
     cruise_speed=None,
+    look_ground=False,
 ):
     """One DAgger round into `out`: the model drives, the expert labels; returns the paths written.
 
@@ -298,6 +302,7 @@ def dagger_round(
         "driver": _cached_driver(predictor),
         "params": params,
         "mixing": sim_collect.Mixing(jnp.float32(expert_share), jnp.float32(takeover_distance)),
+        "look_ground": bool(look_ground),
     }
     return _drive_and_write(out, episodes, make, frames_per_file, files_per_episode, batch_size,
                             round_seed, f"dagger round {round_index}", chunk_kw, progress)  # fmt: skip

@@ -103,6 +103,104 @@ def _only(code, keep):
     return jnp.where(code == keep, code, 0).astype(jnp.uint8)
 
 
+def test_look_map_with_the_ground_marks_the_sidewalk_and_the_markings_under_the_route():
+    state = test_classes.start_state("straight", "town1", 1, 0)
+    plain = np.asarray(jax.jit(look.look_map)(state))
+    code = np.asarray(jax.jit(lambda s: look.look_map(s, ground=True))(state))
+    assert not np.isin(plain, [look.SIDEWALK, look.MARKING]).any()  # asked for only
+    route = np.isin(plain, [look.ROUTE_NEAR, look.ROUTE_FAR])
+    np.testing.assert_array_equal(code[route], plain[route])  # the route and road users first
+    cells = _cells(np.asarray(jax.jit(env.observe_classes)(state)))
+    sidewalk = (cells == render.CLASS_SIDEWALK).mean(-1)
+    marking = (cells == render.CLASS_LANE_MARKING).mean(-1)
+    on_sidewalk, on_marking = code == look.SIDEWALK, code == look.MARKING
+    assert on_sidewalk.sum() > 50 and sidewalk[on_sidewalk].mean() > 0.6
+    assert sidewalk[~on_sidewalk & ~route & (sidewalk > 0)].mean() < sidewalk[on_sidewalk].mean()
+    assert on_sidewalk[:, 25:].any() and on_sidewalk[:, :25].any()  # both sides of the road
+    assert on_marking.sum() > 3 and marking[on_marking].mean() > 0.4
+    assert look.definition(True) != look.definition(False) == look.DEFINITION
+
+
+def _planted_ground(batch=3):
+    """_planted_look's route with sidewalk down both sides and a centre line left of the route;
+    frame 2 shows no ground at all (a map drawn without it)."""
+    code = np.array(_planted_look(batch))
+    code[:2, 10:, 0:8] = look.SIDEWALK  # left: not what the straight head is asked for
+    code[:2, 10:, 42:50] = look.SIDEWALK  # right
+    code[:2, 10:, 15:17] = look.MARKING
+    return jnp.asarray(code)
+
+
+def test_the_straight_heads_ground_target_is_the_right_sidewalk_and_the_markings():
+    spec = _spec()
+    pooling = losses.look_pooling(spec.boxes_image, spec.image_hw)
+    code = _planted_ground()
+    ground, present = losses.ground_target(code, pooling, 8.0)
+    assert np.asarray(present).tolist() == [True, True, False]
+    g = np.asarray(ground)
+    np.testing.assert_allclose(g[:2].sum(-1), 1.0, rtol=1e-5)
+    assert not g[2].any()
+    flat = np.asarray(code)[0].reshape(-1)
+    cols = np.tile(np.arange(50), 22)
+    left_only = (pooling[:, (flat == look.SIDEWALK) & (cols < 25)].sum(-1) > 0) & (
+        pooling[:, (flat == look.MARKING) | ((flat == look.SIDEWALK) & (cols >= 25))].sum(-1) == 0
+    )
+    assert left_only.any() and not g[0, left_only].any()  # the left sidewalk gets nothing
+    right = pooling[:, (flat == look.SIDEWALK) & (cols >= 25)].sum(-1) > 0
+    marks = pooling[:, flat == look.MARKING].sum(-1) > 0
+    assert 0.3 < g[0, right].sum() <= 1 and 0.3 < g[0, marks].sum() <= 1  # half each, about
+    target, valid = losses.look_target(code, jnp.ones(3, bool), pooling, 8.0, 0.6, 0.25)
+    commands = jnp.array([5, 2, 5])  # straight, follow lane, straight
+    mixed, mixed_valid = losses.straight_look_target(target, valid, code, commands, pooling, 8.0, 0.4)
+    np.testing.assert_allclose(mixed[0], 0.6 * target[0] + 0.4 * ground[0], atol=1e-6)
+    np.testing.assert_allclose(mixed[1:], target[1:], atol=0)  # follow lane; no ground in view
+    assert np.asarray(mixed_valid).tolist() == np.asarray(valid).tolist()
+    same, _ = losses.straight_look_target(target, valid, code, commands, pooling, 8.0, 0.0)
+    np.testing.assert_allclose(same, target, atol=1e-7)
+    # A straight frame with the ground in view but no route: the ground alone.
+    no_route = jnp.where(np.isin(code, [look.SIDEWALK, look.MARKING]), code, 0).astype(jnp.uint8)
+    t, v = losses.look_target(no_route, jnp.ones(3, bool), pooling, 8.0, 0.6, 0.25)
+    alone, alone_valid = losses.straight_look_target(t, v, no_route, commands, pooling, 8.0, 0.4)
+    assert np.asarray(alone_valid).tolist() == [True, False, False]
+    np.testing.assert_allclose(alone[0], ground[0], atol=1e-6)
+
+
+def test_attention_terms_move_the_straight_frames_target_only_when_asked():
+    spec = _spec()
+    c = paper.get_config()
+    c.attention_loss.look_weight = 1.0
+    c.data.source, c.data.sim.look_ground = "sim", True
+    c.attention_loss.straight_ground_share = 0.5
+    losses.check_attention_loss(c)
+    look_map = _planted_ground(2)
+    batch = {"look": look_map, "has_look": jnp.ones(2, bool), "command": jnp.array([5, 5])}
+    logits = jax.random.normal(jax.random.key(2), (2, 4, 48))
+    alpha = jax.nn.softmax(logits)
+    outputs = {"attention_all": alpha, "attention": alpha[:, 3]}
+    moved = float(losses.attention_terms(c, outputs, batch, spec)["look"])
+    pooling = losses.look_pooling(spec.boxes_image, spec.image_hw)
+    a = c.attention_loss
+    target, valid = losses.look_target(look_map, batch["has_look"], pooling, a.look_sharpness,
+                                       a.look_agent_share, a.look_far_share)  # fmt: skip
+    want, _ = losses.straight_look_target(target, valid, look_map, batch["command"], pooling,
+                                          a.look_sharpness, 0.5)  # fmt: skip
+    np.testing.assert_allclose(moved, float(losses.look_loss(alpha[:, 3], want, valid)), rtol=1e-5)
+    c.attention_loss.straight_ground_share = 0.0
+    plain = float(losses.attention_terms(c, outputs, batch, spec)["look"])
+    np.testing.assert_allclose(plain, float(losses.look_loss(alpha[:, 3], target, valid)), rtol=1e-5)
+    assert abs(plain - moved) > 1e-3
+    c.attention_loss.straight_ground_share = 0.5
+    c.data.sim.look_ground = False
+    with pytest.raises(errors.ConfigError, match="straight_ground_share=0.5 reads .*sim.look_ground=True"):
+        losses.check_attention_loss(c)
+    c.data.sim.look_ground, c.attention_loss.look_weight = True, 0.0
+    with pytest.raises(errors.ConfigError, match="expected look_weight > 0"):
+        losses.check_attention_loss(c)
+    c.attention_loss.look_weight, c.attention_loss.straight_ground_share = 0.1, 1.2
+    with pytest.raises(errors.ConfigError, match="straight_ground_share=1.2: expected a share"):
+        losses.check_attention_loss(c)
+
+
 def test_look_target_mixes_its_parts_in_their_shares():
     spec = _spec()
     pooling = losses.look_pooling(spec.boxes_image, spec.image_hw)
@@ -307,3 +405,17 @@ def test_look_agent_dense_grid_is_look_agent_dense_with_the_grid_and_the_search_
     both.model.tail_padding = dense.model.tail_padding
     both.attention_loss.search_weight = dense.attention_loss.search_weight
     assert both.to_dict() == dense.to_dict()
+
+
+def test_look_agent_straight_is_look_agent_dense_grid_with_the_ground_on_its_own_data():
+    from experiments import look_agent_dense_grid, look_agent_straight
+
+    straight, grid = look_agent_straight.get_config(), look_agent_dense_grid.get_config()
+    assert straight.data.sim.look_ground and straight.attention_loss.straight_ground_share == 0.3
+    assert straight.data.corl2017_dir != grid.data.corl2017_dir  # maps of two definitions never mix
+    losses.check_attention_loss(straight)
+    for field in ("corl2017_dir", "dataset_name"):
+        straight.data[field] = grid.data[field]
+    straight.data.sim.look_ground = False
+    straight.attention_loss.straight_ground_share = 0.0
+    assert straight.to_dict() == grid.to_dict()

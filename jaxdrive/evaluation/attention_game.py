@@ -287,13 +287,19 @@ def look_target_report(data, spec, cfg):
     were every head's attention, on drive frames `data`: what a model that learnt it exactly would
     score, the ceiling of the look lever on these frames."""
     pooling = losses.look_pooling(spec.boxes_image, spec.image_hw)
-    target, _ = losses.look_target(
-        jnp.asarray(data["look"]), jnp.ones(len(data["look"]), bool), pooling,
-        cfg.look_sharpness, cfg.look_agent_share, cfg.look_far_share,
+    look = jnp.asarray(data["look"])
+    target, valid = losses.look_target(
+        look, jnp.ones(len(look), bool), pooling, cfg.look_sharpness, cfg.look_agent_share,
+        cfg.look_far_share,
     )  # fmt: skip
-    alpha = np.asarray(target, np.float64) + 1e-9  # a frame without a target: uniform
-    alpha = np.repeat((alpha / alpha.sum(-1, keepdims=True))[:, None], commands_lib.NUM_HEADS, 1)
-    return drive_report(alpha, data, spec)
+    heads = [target] * commands_lib.NUM_HEADS
+    if cfg.get("straight_ground_share", 0.0) > 0:  # the straight head's own target
+        straight = jnp.full(len(look), commands_lib.HEAD_TO_COMMAND[losses.STRAIGHT])
+        heads[losses.STRAIGHT], _ = losses.straight_look_target(
+            target, valid, look, straight, pooling, cfg.look_sharpness, cfg.straight_ground_share
+        )
+    alpha = np.stack([np.asarray(t, np.float64) for t in heads], 1) + 1e-9  # no target: uniform
+    return drive_report(alpha / alpha.sum(-1, keepdims=True), data, spec)
 
 
 def held_out_report(alpha_all, commands, spec):

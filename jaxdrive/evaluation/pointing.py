@@ -140,7 +140,7 @@ def sample(state):
         "cruise_speed": sc.cruise_speed,  # m/s, the speed the drive's controller holds
         "expert_steer": expert.policy(state)[0],
         "done": state.done,
-        "look": look.look_map(state),
+        "look": look.look_map(state, ground=True),  # a straight target's ground codes too
         **junction_truth(state),
     }
 

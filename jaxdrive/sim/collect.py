@@ -150,7 +150,9 @@ def _step(s, n, key, model_steer, noise_share, mixing, model_pedal=None):
     return env.step(s, applied, pedal), n, row
 
 
-@functools.partial(jax.jit, static_argnames=("num_frames", "noise_share", "supersample", "driver"))
+@functools.partial(
+    jax.jit, static_argnames=("num_frames", "noise_share", "supersample", "driver", "look_ground")
+)
 def batch_chunk(
     states,
     noises,
@@ -160,6 +162,7 @@ def batch_chunk(
     driver=None,
     params=None,
     mixing=None,
+    look_ground=False,
 ):
     """num_frames steps of a batch of episodes, each frame labelled by the expert.
 
@@ -174,14 +177,15 @@ def batch_chunk(
     Returns (states, noises, rgb uint8 [B, T, 88, 200, 3], measurements: name ->
     float32 [B, T], `frame_measurements`' names plus 'model_drives' and
     'target_speed' (the expert's, km/h), and 'look':
-    uint8 [B, T, 22, 50], each frame's `look.look_map`); frames are rendered by
+    uint8 [B, T, 22, 50], each frame's `look.look_map`, with the ground codes when
+    `look_ground`); frames are rendered by
     `env.observe_batch` (faster on CPU than a vmap).
     """
 
     def body(carry, t):
         s, n = carry
         frame = env.observe_batch(s, supersample)
-        look_map = look.look_batch(s)
+        look_map = look.look_batch(s, look_ground)
         keys = jax.vmap(lambda k, i: jax.random.fold_in(jax.random.fold_in(k, 7), i))(s.key, s.step)
         if driver is None:
             s, n, row = jax.vmap(lambda s, n, k: _step(s, n, k, None, noise_share, None))(s, n, keys)

@@ -14,6 +14,13 @@ alone (no rendering, so collection stays as fast):
               camera: the cells its projected 3-D box overlaps.
   ROUTE_AGENT the nearest road user on the route ahead (`route_agent`, the
               pointing game's target), drawn over the others.
+With ground=True, cells that hold none of those and whose ground point lies
+within GROUND_AHEAD m in front of the camera also get what the ground is there:
+  SIDEWALK    sidewalk, kerb or parking lot (the class map's sidewalk class);
+  MARKING     a lane marking: centre-line dashes, stop lines, zebra crossings.
+These are what the paper says its straight head looks at (claim (d) of
+docs/design.md); the look loss reads them only where asked
+(config.attention_loss.straight_ground_share).
 Occlusion is ignored: ground or a road user behind a building keeps its code.
 The map is privileged ground truth. The collector stores it beside each frame
 (`corl2017.write_file`'s `look`), and an optional training loss
@@ -26,9 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdrive import look_codes
-from jaxdrive.look_codes import NONE, ROAD_USER, ROUTE_AGENT, ROUTE_FAR, ROUTE_NEAR
+from jaxdrive.look_codes import MARKING, NONE, ROAD_USER, ROUTE_AGENT, ROUTE_FAR, ROUTE_NEAR, SIDEWALK
 from jaxdrive.sim import env, render
 from jaxdrive.sim import town as town_lib
+from jaxdrive.sim import world as world_lib
 
 LOOK_H, LOOK_W = look_codes.SHAPE  # cells over the 88 x 200 frame
 FAR_FROM, ROUTE_AHEAD = 8, 30  # m (waypoints, 1 m apart) of the route ahead
@@ -39,7 +47,16 @@ USER_RANGE = 40.0  # m in front of the camera
 # What decides a map's contents: a collected folder records it (`sim_data`), so maps of two
 # definitions never mix.
 DEFINITION = "22x50 cells; route 0-8-30 m within 1.0 m; road users within 40 m"
+GROUND_AHEAD = 30.0  # m in front of the camera: the ground codes of a map drawn with the ground
+_GROUND_CODE = np.full(16, NONE, np.uint8)  # the world's ground classes -> look codes
+_GROUND_CODE[[world_lib.SIDEWALK, world_lib.CURB, world_lib.LOT]] = SIDEWALK
+_GROUND_CODE[world_lib.MARKING] = MARKING
 VEHICLE_SIZE, PEDESTRIAN_SIZE = (2.3, 1.0, 1.55), (0.25, 0.3, 1.8)
+
+
+def definition(ground=False):
+    """What decides a map's contents (DEFINITION), with the ground codes when `ground`."""
+    return DEFINITION + (f"; sidewalk and lane markings within {GROUND_AHEAD:g} m" if ground else "")
 
 
 def route_agent(state):
@@ -99,19 +116,38 @@ def _cell_rays():
     return render.image_rays(u, v)
 
 
-def _route_cells(state):
-    """int32 [LOOK_H, LOOK_W]: the index of the route waypoint (0 = the car's, 1 m apart) nearest
-    each cell's ground point, ROUTE_AHEAD where none of the next ROUTE_AHEAD is within TRACK m."""
+def _cell_ground():
+    """float32 [LOOK_H, LOOK_W, 2]: where each cell's centre ray meets the ground, (forward, left)
+    m from the camera; 1e6 for a ray above the horizon."""
     rays = _cell_rays()
     up = rays[..., 2]
     t = np.where(up < 0, render.CAMERA_UP / np.maximum(-up, 1e-9), np.inf)
     ground = np.stack([t * rays[..., 0], t * rays[..., 1]], -1)  # [H, W, 2] from the camera
-    ground = np.where(np.isfinite(ground), ground, 1e6).astype(np.float32)
+    return np.where(np.isfinite(ground), ground, 1e6).astype(np.float32)
+
+
+def _route_cells(state):
+    """int32 [LOOK_H, LOOK_W]: the index of the route waypoint (0 = the car's, 1 m apart) nearest
+    each cell's ground point, ROUTE_AHEAD where none of the next ROUTE_AHEAD is within TRACK m."""
+    ground = _cell_ground()
     route_xy, _, waypoints, _ = env.current_route(state)
     index = jnp.minimum(state.route_index + jnp.arange(ROUTE_AHEAD), waypoints - 1)
     ahead = camera_frame(state, jnp.pad(route_xy[index], ((0, 0), (0, 1))))[:, :2]  # [K, 2]
     d2 = ((ground[:, :, None] - ahead[None, None]) ** 2).sum(-1)  # [H, W, K]
     return jnp.where(d2.min(-1) < TRACK**2, jnp.argmin(d2, -1), ROUTE_AHEAD)
+
+
+def _ground_cells(state):
+    """uint8 [LOOK_H, LOOK_W]: SIDEWALK, MARKING or NONE, what the town's ground is at each cell's
+    ground point within GROUND_AHEAD m in front of the camera (NONE beyond, and for other ground)."""
+    ground = _cell_ground()
+    cam = render.camera_pose(state.position, state.heading)
+    c, s = jnp.cos(state.heading), jnp.sin(state.heading)
+    gx = cam[0] + ground[..., 0] * c - ground[..., 1] * s
+    gy = cam[1] + ground[..., 0] * s + ground[..., 1] * c
+    texel, _, _ = render.ground_lookup(world_lib.stacked_world(), state.scenario.town, gx, gy)
+    code = jnp.asarray(_GROUND_CODE)[texel & 15]
+    return jnp.where(ground[..., 0] < GROUND_AHEAD, code, jnp.uint8(NONE))
 
 
 def _corners(pose, size):
@@ -139,8 +175,9 @@ def _user_cells(state, corners, active):
     return visible[:, None, None] & in_y[:, :, None] & in_x[:, None, :]
 
 
-def look_map(state):
-    """uint8 [LOOK_H, LOOK_W]: each cell's LOOK code for the frame `env.observe(state)` renders."""
+def look_map(state, ground=False):
+    """uint8 [LOOK_H, LOOK_W]: each cell's LOOK code for the frame `env.observe(state)` renders;
+    with `ground`, the sidewalk and lane-marking cells too (under the route and road users)."""
     vpose, ppose = env.traffic_poses(state)
     sc = state.scenario
     on_route = jnp.concatenate(route_agent(state))
@@ -148,10 +185,13 @@ def look_map(state):
     active = jnp.concatenate([sc.vehicle_active, sc.pedestrian_active])
     users = _user_cells(state, corners, active)  # [V + P, H, W]
     along = _route_cells(state)
-    code = jnp.where(along < FAR_FROM, ROUTE_NEAR, jnp.where(along < ROUTE_AHEAD, ROUTE_FAR, NONE))
+    code = _ground_cells(state) if ground else jnp.uint8(NONE)
+    code = jnp.where(along < FAR_FROM, ROUTE_NEAR, jnp.where(along < ROUTE_AHEAD, ROUTE_FAR, code))
     code = jnp.where(users.any(0), ROAD_USER, code)
     code = jnp.where((users & on_route[:, None, None]).any(0), ROUTE_AGENT, code)
     return code.astype(jnp.uint8)
 
 
-look_batch = jax.vmap(look_map)
+def look_batch(states, ground=False):
+    """`look_map` over a batch of states: uint8 [B, LOOK_H, LOOK_W]."""
+    return jax.vmap(lambda s: look_map(s, ground))(states)

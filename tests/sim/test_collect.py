@@ -9,7 +9,7 @@ import pytest
 from jaxdrive import sim_data
 from jaxdrive.data import corl2017
 from jaxdrive.errors import ConfigError
-from jaxdrive.sim import collect, coverage, scenarios
+from jaxdrive.sim import collect, coverage, look, scenarios
 from jaxdrive.sim import route as route_lib
 from jaxdrive.sim import town as town_lib
 
@@ -61,6 +61,18 @@ def test_a_folder_collected_with_other_parameters_is_refused(tmp_path):
     with pytest.raises(ConfigError, match=r"weathers: \[1, 3, 6, 8\] there, \[1\] asked"):
         sim_data.collect(tmp_path, weathers=(1,), **kw)
     assert len(list(tmp_path.glob(corl2017.FILE_GLOB))) == 2  # nothing written, nothing lost
+    # Look maps drawn with the ground are another dataset: their own folder.
+    with pytest.raises(ConfigError, match=r"look_map: .*road users within 40 m' there, .*lane markings"):
+        sim_data.collect(tmp_path, look_ground=True, **kw)
+    ground = tmp_path / "ground"
+    (written,) = sim_data.collect(ground, look_ground=True, **kw)
+    assert json.loads((ground / sim_data.COLLECTION_FILE).read_text())["look_map"] == look.definition(True)
+    codes = corl2017.read_look(written)
+    assert (codes == corl2017.LOOK_CODES.index("sidewalk")).any((1, 2)).all()
+    plain = corl2017.read_look(sorted(tmp_path.glob(corl2017.FILE_GLOB))[0])
+    assert plain.max() <= corl2017.LOOK_CODES.index("route_agent")
+    route = np.isin(plain, [1, 2])
+    np.testing.assert_array_equal(codes[route], plain[route])  # the same frames, the route first
 
 
 def test_noise_keeps_about_its_share():
