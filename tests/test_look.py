@@ -419,3 +419,16 @@ def test_look_agent_straight_is_look_agent_dense_grid_with_the_ground_on_its_own
     straight.data.sim.look_ground = False
     straight.attention_loss.straight_ground_share = 0.0
     assert straight.to_dict() == grid.to_dict()
+
+
+def test_look_grid_no_attention_is_look_agent_dense_grid_without_attention():
+    from experiments import look_agent_dense_grid, look_grid_no_attention
+
+    control, grid = look_grid_no_attention.get_config(), look_agent_dense_grid.get_config()
+    assert control.model.variant == "no_attention" and control.model.tail_padding == "same"
+    assert not any(control.attention_loss[name] for name in losses.SHAPING_WEIGHTS)
+    losses.check_attention_loss(control)
+    control.model.variant = grid.model.variant
+    for name in losses.SHAPING_WEIGHTS:
+        control.attention_loss[name] = grid.attention_loss[name]
+    assert control.to_dict() == grid.to_dict()
