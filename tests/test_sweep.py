@@ -35,6 +35,16 @@ def test_sweeps_list_the_papers_comparisons():
         config_checks.check_config(config)
         assert config.dagger.takeover_distance == 4.0
         assert (config.attention_loss.look_weight > 0) == (config.model.variant != "no_attention")
+    straight = {r.name: r for r in configs.load_sweep("look_straight_tables")}
+    assert list(straight)[:3] == ["attention_s0", "no_attention_s0", "no_attention_valid_tail_s0"]
+    assert len(straight) == 9
+    frames = set()
+    for run in straight.values():  # every run a valid config on the same collected frames
+        config = configs.load(run.experiment, run.overrides)
+        config_checks.check_config(config)
+        frames.add((config.data.sim.traffic, config.data.sim.seed, config.data.sim.episodes))
+        assert config.seed == int(run.name[-1])
+    assert len(frames) == 1
 
 
 def test_overrides_are_checked():
