@@ -1,4 +1,4 @@
-"""Attention against no attention on the look levers' recipe, with seeds: `look_agent_straight` and its controls.
+"""Attention against no attention on the look levers' recipe, with seeds: `look_agent_straight`, its controls.
 
 Each seed trains three runs on the same collected frames: `look_agent_straight`
 (the look map with its ground codes, the straight head's target on them),
