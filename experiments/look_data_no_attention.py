@@ -15,9 +15,13 @@ from experiments import look_agent_search
 from jaxdrive import losses
 
 
-def get_config(arg=None):
-    config = look_agent_search.get_config(arg)
+def without_attention(config):
+    """The config with the 'no_attention' variant and no attention terms (in place; returned)."""
     config.model.variant = "no_attention"
     for name in losses.SHAPING_WEIGHTS:
         config.attention_loss[name] = 0.0
     return config
+
+
+def get_config(arg=None):
+    return without_attention(look_agent_search.get_config(arg))

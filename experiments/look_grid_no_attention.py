@@ -10,13 +10,8 @@ DAgger rounds and schedule, and its backbone with the padded tail
 (model.tail_padding 'same'), which `look_data_no_attention` does not have.
 """
 
-from experiments import look_agent_dense_grid
-from jaxdrive import losses
+from experiments import look_agent_dense_grid, look_data_no_attention
 
 
 def get_config(arg=None):
-    config = look_agent_dense_grid.get_config(arg)
-    config.model.variant = "no_attention"
-    for name in losses.SHAPING_WEIGHTS:
-        config.attention_loss[name] = 0.0
-    return config
+    return look_data_no_attention.without_attention(look_agent_dense_grid.get_config(arg))

@@ -125,20 +125,28 @@ def look_target(look, has_look, pooling, sharpness=2.0, agent_share=0.6, far_sha
     look map with some part in view.
     """
     flat = look.reshape(look.shape[0], -1)
-    shares = jnp.asarray([(1 - agent_share) * (1 - far_share), (1 - agent_share) * far_share, agent_share])
+    shares = [(1 - agent_share) * (1 - far_share), (1 - agent_share) * far_share, agent_share]
+    masks = [flat == look_codes.CODES.index(name) for name in LOOK_PARTS]
+    target, present = _mixed_parts(masks, shares, pooling, sharpness)
+    return target, has_look & present
+
+
+def _mixed_parts(masks, shares, pooling, sharpness):
+    """Parts of a look target mixed: (target [B, R], some part in view [B]).
+
+    Each part, cells masks[k] bool [B, 22 * 50], scores a box by the share of its
+    cells on the part, raised to `sharpness` and normalised over the boxes; the
+    parts are mixed in `shares`, renormalised over the parts in view.
+    """
     parts, present = [], []
-    for name in LOOK_PARTS:
-        code = look_codes.CODES.index(name)
-        density = (flat == code).astype(jnp.float32) @ jnp.asarray(pooling).T  # [B, R]
-        weight = density**sharpness
+    for mask in masks:
+        weight = (mask.astype(jnp.float32) @ jnp.asarray(pooling).T) ** sharpness  # [B, R]
         total = weight.sum(-1, keepdims=True)
         parts.append(weight / jnp.maximum(total, 1e-12))
         present.append(total[:, 0] > 0)
-    present = jnp.stack(present, -1)  # [B, parts]
-    mix = jnp.where(present, shares, 0.0)
+    mix = jnp.where(jnp.stack(present, -1), jnp.asarray(shares, jnp.float32), 0.0)  # [B, parts]
     mix = mix / jnp.maximum(mix.sum(-1, keepdims=True), 1e-12)
-    target = jnp.einsum("bk,kbr->br", mix, jnp.stack(parts))
-    return target, has_look & (mix.sum(-1) > 0)
+    return jnp.einsum("bk,kbr->br", mix, jnp.stack(parts)), mix.sum(-1) > 0
 
 
 STRAIGHT = commands_lib.HEAD_NAMES.index("straight")
@@ -155,16 +163,8 @@ def ground_target(look, pooling, sharpness=2.0):
     flat = look.reshape(look.shape[0], -1)
     right = np.zeros(LOOK_SHAPE, bool)
     right[:, LOOK_SHAPE[1] // 2 :] = True
-    masks = ((flat == look_codes.SIDEWALK) & jnp.asarray(right.reshape(-1)), flat == look_codes.MARKING)
-    parts, present = [], []
-    for mask in masks:
-        weight = (mask.astype(jnp.float32) @ jnp.asarray(pooling).T) ** sharpness  # [B, R]
-        total = weight.sum(-1, keepdims=True)
-        parts.append(weight / jnp.maximum(total, 1e-12))
-        present.append(total[:, 0] > 0)
-    present = jnp.stack(present, -1).astype(jnp.float32)  # [B, 2]
-    mix = present / jnp.maximum(present.sum(-1, keepdims=True), 1.0)
-    return jnp.einsum("bk,kbr->br", mix, jnp.stack(parts)), present.sum(-1) > 0
+    masks = [(flat == look_codes.SIDEWALK) & jnp.asarray(right.reshape(-1)), flat == look_codes.MARKING]
+    return _mixed_parts(masks, [0.5, 0.5], pooling, sharpness)
 
 
 def straight_look_target(target, valid, look, commands, pooling, sharpness, share):
@@ -230,8 +230,10 @@ def attention_terms(config, outputs, batch=None, spec=None):
     alpha = outputs["attention_all"]
     if cfg is None or alpha is None:
         return terms
-    def target_with(far_share):  # the batch's look target, with this share on the far route
+    if any(cfg.get(name, 0.0) > 0 for name in ("look_weight", "search_weight")):
         pooling = look_pooling(spec.boxes_image, spec.image_hw)
+
+    def target_with(far_share):  # the batch's look target, with this share on the far route
         return look_target(
             batch["look"], batch["has_look"], pooling, cfg.look_sharpness, cfg.look_agent_share, far_share
         )
@@ -239,7 +241,6 @@ def attention_terms(config, outputs, batch=None, spec=None):
     if cfg.get("look_weight", 0.0) > 0:
         target, valid = target_with(cfg.look_far_share)
         if cfg.get("straight_ground_share", 0.0) > 0:
-            pooling = look_pooling(spec.boxes_image, spec.image_hw)
             target, valid = straight_look_target(
                 target, valid, batch["look"], batch["command"], pooling, cfg.look_sharpness,
                 cfg.straight_ground_share,
@@ -314,8 +315,8 @@ def check_attention_loss(config):
             f"config.attention_loss.straight_ground_share={ground} shapes the look loss's target: "
             "expected look_weight > 0"
         )
-    sim = config.get("data", {}).get("sim", {})
-    if ground > 0 and config.data.get("source") == "sim" and not sim.get("look_ground", False):
+    data = config.get("data", {})
+    if ground > 0 and data.get("source") == "sim" and not data.get("sim", {}).get("look_ground", False):
         raise errors.ConfigError(
             f"config.attention_loss.straight_ground_share={ground} reads the look maps' sidewalk and "
             "lane-marking codes: expected config.data.sim.look_ground=True (and its own data folder)"

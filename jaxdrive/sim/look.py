@@ -48,9 +48,11 @@ USER_RANGE = 40.0  # m in front of the camera
 # definitions never mix.
 DEFINITION = "22x50 cells; route 0-8-30 m within 1.0 m; road users within 40 m"
 GROUND_AHEAD = 30.0  # m in front of the camera: the ground codes of a map drawn with the ground
-_GROUND_CODE = np.full(16, NONE, np.uint8)  # the world's ground classes -> look codes
-_GROUND_CODE[[world_lib.SIDEWALK, world_lib.CURB, world_lib.LOT]] = SIDEWALK
-_GROUND_CODE[world_lib.MARKING] = MARKING
+# The world's ground classes -> look codes: as the class map classes them (render.GROUND_CLASS).
+_GROUND_CODE = np.select(
+    [render.GROUND_CLASS == render.CLASS_SIDEWALK, render.GROUND_CLASS == render.CLASS_LANE_MARKING],
+    [SIDEWALK, MARKING], NONE,
+).astype(np.uint8)  # fmt: skip
 VEHICLE_SIZE, PEDESTRIAN_SIZE = (2.3, 1.0, 1.55), (0.25, 0.3, 1.8)
 
 

@@ -77,7 +77,8 @@ _CLASS_OF_BOX = {
     world_lib.VEHICLE: CLASS_VEHICLE,
     world_lib.PEDESTRIAN: CLASS_PEDESTRIAN,
 }
-_GROUND_CLASS = np.array([_CLASS_OF_GROUND.get(c, CLASS_VEGETATION) for c in range(16)], np.int32)
+# The class map's class of each of the world's ground classes (uint8 texel & 15).
+GROUND_CLASS = np.array([_CLASS_OF_GROUND.get(c, CLASS_VEGETATION) for c in range(16)], np.int32)
 _BOX_CLASS = np.array([_CLASS_OF_BOX[k] for k in range(len(_CLASS_OF_BOX))], np.int32)
 
 
@@ -568,7 +569,7 @@ def classes(world, town, cam_xy, cam_yaw, boxes, num_static=K_STATIC, cull=True)
     hits = _hits(world, town, cam_xy, rays, t_ground, boxes, num_static, grid)
     hit_box, _, sky = _nearest(hits)
     box_class = jnp.asarray(_BOX_CLASS)[jnp.take(boxes.kind, hits.box)]
-    cls = jnp.where(hit_box, box_class, jnp.asarray(_GROUND_CLASS)[hits.ground])
+    cls = jnp.where(hit_box, box_class, jnp.asarray(GROUND_CLASS)[hits.ground])
     cls = jnp.where(sky, CLASS_SKY, cls)
     return _unstrip(cls, 1) if cull else cls.reshape(OUT_H, OUT_W)
 
