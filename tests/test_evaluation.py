@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxdrive import checkpoint as ckpt
 from jaxdrive.evaluation import closed_loop, metrics, suites
 from jaxdrive.sim import dynamics, env
 from jaxdrive.sim import scenarios as sim_scenarios
@@ -161,12 +162,17 @@ def test_conditions():
 
 
 @pytest.mark.slow
-def test_make_eval_on_the_smoke_checkpoint_writes_all_results(tmp_path):
+def test_make_train_then_make_eval_on_the_smoke_checkpoint_writes_all_results(tmp_path):
     workdir = tmp_path / "smoke"
     run = subprocess.run(
         ["make", "train", "EXPERIMENT=smoke", f"WORKDIR={workdir}"], capture_output=True, text=True, cwd=ROOT
     )
     assert run.returncode == 0, run.stderr[-3000:]
+    mngr = ckpt.manager(workdir, read_only=True)
+    assert mngr.latest_step() == 12
+    config, _ = ckpt.restore_config(mngr)
+    assert config.model.variant == "attention" and tuple(config.model.image_hw) == (88, 200)
+    assert (workdir / "metrics.jsonl").read_text().count('"validation"') >= 1
     run = subprocess.run(
         ["make", "eval", f"WORKDIR={workdir}", "SUITE=smoke"], capture_output=True, text=True, cwd=ROOT
     )

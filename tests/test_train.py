@@ -136,19 +136,3 @@ def test_wrong_config_type_is_a_clear_error(tmp_path):
         "--mode=train", "--config=experiments/smoke.py", f"--workdir={tmp_path}", "--config.batch_size=many"
     )
     assert result.returncode != 0 and "batch_size" in result.stderr
-
-
-@pytest.mark.slow
-def test_make_train_smoke_end_to_end(tmp_path):
-    result = subprocess.run(
-        ["make", "train", "EXPERIMENT=smoke", f"WORKDIR={tmp_path / 'smoke'}"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
-    mngr = ckpt.manager(tmp_path / "smoke", read_only=True)
-    assert mngr.latest_step() == 12
-    config, _ = ckpt.restore_config(mngr)
-    assert config.model.variant == "attention" and tuple(config.model.image_hw) == (88, 200)
-    assert (tmp_path / "smoke" / "metrics.jsonl").read_text().count('"validation"') >= 1
