@@ -322,18 +322,8 @@ def _strip_boxes(boxes, cam_xy, cam_yaw, num_axis_aligned, supersample):
     overlap = inside[None]
     for turn in (-2 * np.pi, 0.0, 2 * np.pi):
         overlap = overlap | ((low[None] + turn <= strip_high) & (high[None] + turn >= strip_low))
-    return _kept_first(overlap), overlap.sum(1)
-
-
-def _kept_first(keep):
-    """int32 [S, K]: each row's indices k with keep[s, k] first, then the others, each in index
-    order: a stable argsort of ~keep, without a sort (each index's rank, then the index at
-    each rank). Same order; a batch of 64 frames renders x1.1-1.2 faster on a 2-core CPU."""
-    k = keep.shape[1]
-    kept = jnp.cumsum(keep, axis=1, dtype=jnp.int32)
-    rank = jnp.where(keep, kept - 1, kept[:, -1:] + jnp.arange(k, dtype=jnp.int32) - kept)  # [S, K]
-    at_rank = rank[:, :, None] == jnp.arange(k, dtype=jnp.int32)  # [S, index, rank]
-    return jnp.sum(jnp.where(at_rank, jnp.arange(k, dtype=jnp.int32)[:, None], 0), axis=1, dtype=jnp.int32)
+    order = jnp.argsort(~overlap, axis=1, stable=True)  # the kept boxes first, in index order
+    return order.astype(jnp.int32), overlap.sum(1)
 
 
 def _strips(x, supersample):

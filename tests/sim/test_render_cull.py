@@ -92,13 +92,3 @@ def test_strip_order_round_trips():
     back = render._unstrip(render._strips(x, 2), 2)
     np.testing.assert_array_equal(back, x.reshape(3, render.OUT_H * 2, render.OUT_W * 2))
     assert not np.array_equal(render._strips(x, 2), x)
-
-
-@pytest.mark.parametrize("share", [0.0, 0.1, 0.5, 1.0])
-def test_kept_boxes_come_first_in_index_order(share):
-    # Each strip's box order: the kept boxes, then the rest, each in index order (a stable
-    # argsort of ~keep), on masks with none, some and all of a strip's boxes kept.
-    keep = jnp.asarray(np.random.default_rng(3).uniform(size=(25, 32)) < share)
-    order = np.asarray(jax.jit(render._kept_first)(keep))
-    assert order.dtype == np.int32
-    np.testing.assert_array_equal(order, np.argsort(~np.asarray(keep), axis=1, kind="stable"))
