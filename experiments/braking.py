@@ -1,6 +1,6 @@
-"""The braking driver: the `make train` recipe with CIL's throttle and brake and CILRS's speed branch.
+"""The braking driver: `look_attention` with CIL's throttle and brake and CILRS's speed branch.
 
-Deviations from `default` (experiments/default.py), each a named field:
+Deviations from `look_attention` (experiments/look_attention.py), each a named field:
   model.controls = 'steer_throttle_brake'   each head predicts steer, throttle and
                                brake from the frame, the command and the measured
                                speed; a speed branch regresses the speed from the
@@ -11,14 +11,14 @@ Deviations from `default` (experiments/default.py), each a named field:
                                data/sim_town1_regular, and its coverage beside it)
   dagger.routes = 'random'     the rounds drive random walks in that traffic, where
                                the model's own pedals meet the road users
-The steering loss, the look map, the schedule and the budget are `default`'s.
+The steering loss, the look map, the schedule and the budget are `look_attention`'s.
 """
 
-from experiments import default
+from experiments import look_attention
 
 
 def get_config(arg=None):
-    config = default.get_config(arg)
+    config = look_attention.get_config(arg)
     config.model.controls = "steer_throttle_brake"
     config.data.sim.traffic = "regular"
     config.data.corl2017_dir = "data/sim_town1_regular"

@@ -8,7 +8,7 @@ Deviations from `look_agent_dense` (experiments/look_agent_dense.py), each a nam
   attention_loss.entropy_ceiling = 1.5    about 2 to 4 boxes in play (2.2 nats, about
                                           9, without the band)
 The data (data/sim_town1_dense), the look loss's weight and 8 repeats, the model and
-the schedule are `look_agent_dense`'s (results/default/attention_levers/README.md).
+the schedule are `look_agent_dense`'s (results/look_attention/attention_levers/README.md).
 """
 
 from experiments import look_agent_dense

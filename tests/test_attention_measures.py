@@ -59,6 +59,33 @@ def test_a_constant_road_box_beats_chance_yet_fails_input_dependence_and_the_mis
     assert moving["attention_where_constant_misses"]["mean"] > 0.95
 
 
+def test_a_big_box_over_the_road_user_wins_its_pointing_game_but_not_its_mass():
+    spec = _spec()
+    cover = pointing.frame_boxes(spec)
+    sizes = cover.sum((1, 2))
+    rng = np.random.default_rng(1)
+    n = 40
+    agent = np.zeros((n, 88, 200), bool)
+    small = np.flatnonzero(sizes == sizes.min())
+    inside = rng.choice(small, n)  # each frame's road user: a 6 x 6 patch inside one small box
+    for i, box in enumerate(inside):
+        ys, xs = np.nonzero(cover[box])
+        y, x = ys.min() + 10, xs.min() + 10
+        agent[i, y : y + 6, x : x + 6] = True
+    share = np.einsum("nhw,rhw->nr", agent.astype(np.float32), cover.astype(np.float32)) / sizes[None]
+    valid = np.ones(n, bool)
+    hits = pointing.box_hits(cover, agent, pointing.AGENT_BOX_SHARE, pointing.AGENT_TARGET_SHARE)
+    big = np.asarray([np.flatnonzero(hits[i] & (sizes == sizes.max()))[0] for i in range(n)])
+    lenient = am.pointing(big, hits, valid)
+    assert lenient["attention"]["mean"] == 1.0  # the pointing game counts a big box that holds it
+    for boxes, passes in ((big, False), (inside, True)):
+        mass = attention_game.route_agent_mass(_one_hot(boxes), share, valid)
+        assert mass["passes"] is passes and mass["frames"] == n
+    found = attention_game.route_agent_mass(_one_hot(inside), share, valid)
+    assert found["times_chance"] > 5 and found["mass"]["mean"] > found["best_constant"]["mean"]
+    assert attention_game.route_agent_mass(_one_hot(inside), share, np.zeros(n, bool)) == {"frames": 0}
+
+
 def _junction_data(n, rng):
     """Drive-like frames: left-command approach frames with a junction at a random x in view."""
     classes = np.full((n, 88, 200), render.CLASS_ROAD, np.uint8)

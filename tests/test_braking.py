@@ -38,12 +38,12 @@ def _flat(tree, prefix=""):
     return out
 
 
-def test_the_braking_experiment_is_the_default_with_its_pedals_and_traffic():
-    from experiments import braking, default
+def test_the_braking_experiment_is_the_look_maps_recipe_with_its_pedals_and_traffic():
+    from experiments import braking, look_attention
 
     config = braking.get_config()
     config_checks.check_config(config)
-    mine, base = _flat(config.to_dict()), _flat(default.get_config().to_dict())
+    mine, base = _flat(config.to_dict()), _flat(look_attention.get_config().to_dict())
     changed = {k for k in base if mine[k] != base[k]}
     own = {"model.controls", "data.sim.traffic", "data.corl2017_dir", "data.dataset_name", "dagger.routes"}
     assert changed == own

@@ -340,11 +340,15 @@ def test_a_look_loss_on_data_without_look_maps_is_one_clear_error(tmp_path):
         input_pipeline.create_datasets(c)
 
 
-def test_the_default_is_the_look_map_lever_and_no_look_is_the_default_without_it():
-    from experiments import default, look_attention, no_look
+def test_the_default_is_the_look_agent_straight_row_and_no_look_is_the_look_recipe_without_it():
+    from experiments import default, look_agent_straight, look_attention, no_look
 
-    assert default.get_config().to_dict() == look_attention.get_config().to_dict()
-    base, plain = default.get_config(), no_look.get_config()
+    assert default.get_config().to_dict() == look_agent_straight.get_config().to_dict()
+    loss = default.get_config().attention_loss
+    assert (loss.look_weight, loss.look_agent_repeat, loss.search_weight, loss.straight_ground_share) == (
+        0.1, 8.0, 0.1, 0.3
+    )
+    base, plain = look_attention.get_config(), no_look.get_config()
     assert base.attention_loss.look_weight > 0 and plain.attention_loss.look_weight == 0
     base.attention_loss.look_weight = 0.0
     assert base.to_dict() == plain.to_dict()  # no_look differs by the look term alone

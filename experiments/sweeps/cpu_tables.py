@@ -11,7 +11,7 @@ has the most useful table first.
 
 RECIPE is where the sweep's recipe differs from `no_look`'s, the same for every
 run: DAgger's expert takes over 2 m off the lane (`no_look` lets the model go
-4 m off before it does; results/default/levers.md, run G), and the convolutions
+4 m off before it does; results/look_attention/levers.md, run G), and the convolutions
 are XLA's, as the committed tables were driven (`no_look` has oneDNN's). The same comparison
 with the look map is `look_tables`.
 """

@@ -7,7 +7,7 @@ Each seed trains three runs on the same collected frames: `look_agent_straight`
 listed in the order they are worth training: a sweep stopped part way has each
 seed's three first. Driven on the first three routes of every cell
 (`make sweep SWEEP=look_straight_tables ARGS="--episodes=3"`) it is the
-three-seed form of the comparison in results/default/attention_levers/.
+three-seed form of the comparison in results/look_attention/attention_levers/.
 """
 
 SEEDS = (0, 1, 2)

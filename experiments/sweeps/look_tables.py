@@ -1,6 +1,6 @@
-"""The paper's Table 4 at the `make train` recipe with the look map (`experiments/default.py`), with seeds.
+"""The paper's Table 4 at the look map's recipe (`experiments/look_attention.py`), with seeds.
 
-Attention (the `default` recipe, its heads taught by the look map at training
+Attention (the `look_attention` recipe, its heads taught by the look map at training
 time) against no attention (the same recipe, variant 'no_attention', which
 has no attention to teach), SEEDS seeds each, the same collected data.
 `cpu_tables` is the same comparison without the look map, and with DAgger's
@@ -14,8 +14,8 @@ SEEDS = (0, 1, 2)
 
 def sweep(add):
     for seed in SEEDS:
-        add(f"attention_s{seed}", "default", seed=seed)
+        add(f"attention_s{seed}", "look_attention", seed=seed)
         add(
-            f"no_attention_s{seed}", "default", seed=seed,
+            f"no_attention_s{seed}", "look_attention", seed=seed,
             **{"model.variant": "no_attention", "attention_loss.look_weight": 0.0},
         )  # fmt: skip

@@ -190,6 +190,9 @@ def drive_report(alpha_all, data, spec):
         ),
     }
     valid = {t: m.sum((1, 2)) >= pointing.MIN_TARGET_PIXELS for t, m in masks.items()}
+    box_pixels = cover.astype(np.float32)
+    agent_share = np.einsum("nhw,rhw->nr", masks["route_agent"].astype(np.float32), box_pixels)
+    agent_share /= box_pixels.sum((1, 2))[None]
     heads = {}
     for h, name in enumerate(commands_lib.HEAD_NAMES):
         own = head == h
@@ -198,14 +201,38 @@ def drive_report(alpha_all, data, spec):
         top = am.top_boxes(alpha) if len(alpha) else np.zeros(0, int)
         for target in pointing.TARGETS:
             entry[f"pointing_{target}"] = am.pointing(top, hits[target][own], valid[target][own])
+        entry["route_agent_mass"] = route_agent_mass(alpha, agent_share[own], valid["route_agent"][own])
         heads[name] = entry
     return {"frames": int(len(head)), "heads": heads, "claims": claims(alpha_all, data, spec)}
+
+
+def route_agent_mass(alpha, share, valid):
+    """The attention's mass on the route agent's pixels, a stricter measure than its pointing game.
+
+    alpha [N, R]; share [N, R] the fraction of each box's pixels that are the
+    route agent's; valid bool [N], the frames that show it. Each box's weight
+    spreads evenly over its pixels, so a big box that holds the agent gets
+    little of it: the measure rewards attention on boxes the agent fills.
+    Chance is uniform attention's, the best constant box the one box with the
+    highest mean share on the same frames; it passes at AGENT_MASS_RATIO times
+    chance or more and above the best constant box (`_agent_mass`).
+    """
+    valid = np.asarray(valid, bool)
+    if not valid.any():
+        return {"frames": 0}
+    entry = _agent_mass(np.asarray(alpha, np.float64)[valid], np.asarray(share, np.float64)[valid])
+    entry["passes"] = bool(
+        entry["mass"]["mean"] >= AGENT_MASS_RATIO * entry["chance"]["mean"]
+        and entry["mass"]["mean"] > entry["best_constant"]["mean"]
+    )
+    return entry
 
 
 # A frame where a braking model's target speed is under this share of the cruise
 # speed (or its brake is past sim_data.BRAKE_DEADBAND) is one where it slows down.
 SLOW_SHARE = 0.5
 BRAKING_RATIO = 3.0  # the pass line: the mass on the road user at least this many times chance
+AGENT_MASS_RATIO = BRAKING_RATIO  # the same line for every head's route-agent mass (`route_agent_mass`)
 
 
 def braking_frames(predictor, params, data, chunk=64):

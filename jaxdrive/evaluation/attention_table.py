@@ -134,19 +134,29 @@ def _pointing_cell(entry):
     )
 
 
+def _mass_cell(entry):
+    if not entry or not entry.get("frames"):
+        return "-"
+    return (
+        f"{_ci(entry['mass'], 3)} ({entry['times_chance']:.1f}x chance {entry['chance']['mean']:.3f}, "
+        f"box {entry['best_constant_box']} {entry['best_constant']['mean']:.3f}; {entry['frames']} fr.; "
+        f"{'passes' if entry['passes'] else 'fails'})"
+    )
+
+
 def _head_rows(heads):
     rows = []
     for name in commands_lib.HEAD_NAMES:
         e = heads[name]
         if not e.get("frames"):
-            rows.append(f"| {name} | 0 | - | - | - | - | - | - | - |")
+            rows.append(f"| {name} | 0 | - | - | - | - | - | - | - | - |")
             continue
         rows.append(
             f"| {name} | {e['frames']} | {_ci(e['entropy'])} | {e['input_dependence']:.2f} | "
             f"{e['top_share']:.2f} (box {e['most_common_top_box']}) | "
             f"{_ci(e['centroid_x'])}, {_ci(e['centroid_y'])} | {_ci(e['spread'], 3)} | "
             f"{_pointing_cell(e.get('pointing_road_ahead'))} | "
-            f"{_pointing_cell(e.get('pointing_route_agent'))} |"
+            f"{_pointing_cell(e.get('pointing_route_agent'))} | {_mass_cell(e.get('route_agent_mass'))} |"
         )
     return rows
 
@@ -180,12 +190,14 @@ def markdown(report):
         'Each head on the frames of its own command (docs/design.md, "What the attention shows"): entropy '
         "(nats; uniform is 3.87), input dependence H(mean alpha) - mean H(alpha), the share of frames on "
         "the most common top box, the centroid (x, y in frame widths and heights) and spread, and the "
-        "pointing game beside chance and the best constant box.",
+        "pointing game beside chance and the best constant box; the route agent's mass is the attention's "
+        "share on its pixels, each box's weight spread evenly over the box, beside chance and the best "
+        "constant box.",
         "",
     ]
     header = (
         "| head | frames | entropy | input dependence | top share | centroid x, y | spread | road ahead | "
-        "route agent |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+        "route agent | route agent mass |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
     )
     for part, title in PARTS.items():
         if part not in report:
