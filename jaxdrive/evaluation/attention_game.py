@@ -190,9 +190,7 @@ def drive_report(alpha_all, data, spec):
         ),
     }
     valid = {t: m.sum((1, 2)) >= pointing.MIN_TARGET_PIXELS for t, m in masks.items()}
-    box_pixels = cover.astype(np.float32)
-    agent_share = np.einsum("nhw,rhw->nr", masks["route_agent"].astype(np.float32), box_pixels)
-    agent_share /= box_pixels.sum((1, 2))[None]
+    agent_share = _agent_shares(masks["route_agent"], cover)
     heads = {}
     for h, name in enumerate(commands_lib.HEAD_NAMES):
         own = head == h
@@ -206,33 +204,12 @@ def drive_report(alpha_all, data, spec):
     return {"frames": int(len(head)), "heads": heads, "claims": claims(alpha_all, data, spec)}
 
 
-def route_agent_mass(alpha, share, valid):
-    """The attention's mass on the route agent's pixels, a stricter measure than its pointing game.
-
-    alpha [N, R]; share [N, R] the fraction of each box's pixels that are the
-    route agent's; valid bool [N], the frames that show it. Each box's weight
-    spreads evenly over its pixels, so a big box that holds the agent gets
-    little of it: the measure rewards attention on boxes the agent fills.
-    Chance is uniform attention's, the best constant box the one box with the
-    highest mean share on the same frames; it passes at AGENT_MASS_RATIO times
-    chance or more and above the best constant box (`_agent_mass`).
-    """
-    valid = np.asarray(valid, bool)
-    if not valid.any():
-        return {"frames": 0}
-    entry = _agent_mass(np.asarray(alpha, np.float64)[valid], np.asarray(share, np.float64)[valid])
-    entry["passes"] = bool(
-        entry["mass"]["mean"] >= AGENT_MASS_RATIO * entry["chance"]["mean"]
-        and entry["mass"]["mean"] > entry["best_constant"]["mean"]
-    )
-    return entry
-
-
 # A frame where a braking model's target speed is under this share of the cruise
 # speed (or its brake is past sim_data.BRAKE_DEADBAND) is one where it slows down.
 SLOW_SHARE = 0.5
-BRAKING_RATIO = 3.0  # the pass line: the mass on the road user at least this many times chance
-AGENT_MASS_RATIO = BRAKING_RATIO  # the same line for every head's route-agent mass (`route_agent_mass`)
+# The pass line of a mass on the road user (`braking_report`, `route_agent_mass`): at least this
+# many times chance, and above the best constant box.
+MASS_RATIO = 3.0
 
 
 def braking_frames(predictor, params, data, chunk=64):
@@ -271,6 +248,38 @@ def _agent_mass(alpha, share):
     }
 
 
+def _agent_shares(agent, cover):
+    """float [N, R]: the share of each box's pixels (cover, bool [R, H, W]) that are the agent's
+    (agent, bool [N, H, W])."""
+    box_pixels = np.asarray(cover, np.float32)
+    return np.einsum("nhw,rhw->nr", np.asarray(agent, np.float32), box_pixels) / box_pixels.sum((1, 2))[None]
+
+
+def _mass_passes(entry):
+    """`_agent_mass`'s entry passes: its mass at least MASS_RATIO times chance and above the best box."""
+    mass = entry["mass"]["mean"]
+    return bool(mass >= MASS_RATIO * entry["chance"]["mean"] and mass > entry["best_constant"]["mean"])
+
+
+def route_agent_mass(alpha, share, valid):
+    """The attention's mass on the route agent's pixels, a stricter measure than its pointing game.
+
+    alpha [N, R]; share [N, R] the fraction of each box's pixels that are the
+    route agent's; valid bool [N], the frames that show it. Each box's weight
+    spreads evenly over its pixels, so a big box that holds the agent gets
+    little of it: the measure rewards attention on boxes the agent fills.
+    Chance is uniform attention's, the best constant box the one box with the
+    highest mean share on the same frames; it passes at MASS_RATIO times
+    chance or more and above the best constant box (`_mass_passes`).
+    """
+    valid = np.asarray(valid, bool)
+    if not valid.any():
+        return {"frames": 0}
+    entry = _agent_mass(np.asarray(alpha, np.float64)[valid], np.asarray(share, np.float64)[valid])
+    entry["passes"] = _mass_passes(entry)
+    return entry
+
+
 def braking_report(alpha_all, data, spec, slows):
     """Where the attention lies when a braking model slows down for the road user on its route.
 
@@ -287,25 +296,21 @@ def braking_report(alpha_all, data, spec, slows):
     agent = pointing.targets(data["classes"], data["agent_classes"])["route_agent"]
     valid = agent.sum((1, 2)) >= pointing.MIN_TARGET_PIXELS
     slows = np.asarray(slows, bool)
-    cover = pointing.frame_boxes(spec).astype(np.float32)
+    cover = pointing.frame_boxes(spec)
     head = _own_heads(data["command"])
     report = {
         "slowing_frames": int(slows.sum()),
         "route_agent_frames": int(valid.sum()),
-        "pass_times_chance": BRAKING_RATIO,
+        "pass_times_chance": MASS_RATIO,
     }
     for name, keep in (("slowing", slows & valid), ("not_slowing", ~slows & valid)):
         if not keep.any():
             report[name] = {"frames": 0}
             continue
-        share = np.einsum("nhw,rhw->nr", agent[keep].astype(np.float32), cover) / cover.sum((1, 2))[None]
+        share = _agent_shares(agent[keep], cover)
         report[name] = _agent_mass(np.asarray(alpha_all, np.float64)[keep, head[keep]], share)
     s = report["slowing"]
-    report["passes"] = bool(
-        s["frames"] > 0
-        and s["mass"]["mean"] >= BRAKING_RATIO * s["chance"]["mean"]
-        and s["mass"]["mean"] > s["best_constant"]["mean"]
-    )
+    report["passes"] = bool(s["frames"] > 0 and _mass_passes(s))
     return report
 
 
