@@ -239,3 +239,13 @@ def test_the_braking_attention_measure_is_the_mass_on_the_road_users_pixels(targ
         params["heads"][-1]["b"] = params["heads"][-1]["b"].at[:, 1].set(bias)
         frames["cruise_speed"] = np.full(3, cruise_kmh / 3.6, np.float32)
         assert np.all(attention_game.braking_frames(predictor, params, frames) == want)
+
+
+def test_the_default_braking_experiment_is_the_default_with_a_target_speed_on_its_data():
+    from experiments import braking_default, default
+
+    config = braking_default.get_config()
+    config_checks.check_config(config)
+    mine, base = _flat(config.to_dict()), _flat(default.get_config().to_dict())
+    assert {k for k in base if mine[k] != base[k]} == {"model.controls", "dagger.routes"}
+    assert mine["model.controls"] == "steer_target_speed" and mine["data.sim.traffic"] == "dense"
