@@ -166,6 +166,7 @@ def get_config(arg=None):
     c.attention_loss.look_sharpness = 8.0
     c.attention_loss.look_agent_share = 0.6
     c.attention_loss.look_far_share = 0.25
+    c.attention_loss.turn_far_share = -1.0  # on turn-command frames; -1: look_far_share
     c.attention_loss.look_agent_repeat = 1.0  # a frame with the road user on the route, in the mean
     # search_weight * KL(t || alpha) of the left and right heads on follow-lane frames, t the
     # look target with search_far_share of the route's share on its far part (training only).

@@ -217,7 +217,9 @@ def attention_terms(config, outputs, batch=None, spec=None):
     entropy_ceiling (nats; a ceiling of 0 is none). Both read every head on
     every frame of the batch. look_weight scales `look_loss` on the command's
     head towards `look_target` (look_sharpness, look_agent_share, look_far_share) of the
-    batch's look maps, boxes from `spec`: privileged labels, training only. A
+    batch's look maps, boxes from `spec`: privileged labels, training only; on
+    turn-command frames the far share is turn_far_share where that is >= 0
+    (absent or -1: look_far_share). A
     frame that shows the road user on the route counts look_agent_repeat times
     in that loss's mean (1: as any frame); on straight-command frames,
     straight_ground_share of that target is `ground_target`'s (the right sidewalk
@@ -240,6 +242,12 @@ def attention_terms(config, outputs, batch=None, spec=None):
 
     if cfg.get("look_weight", 0.0) > 0:
         target, valid = target_with(cfg.look_far_share)
+        turn_far_share = cfg.get("turn_far_share", -1.0)
+        if turn_far_share >= 0:  # the turn commands' frames: their own share on the far route
+            turn_target, turn_valid = target_with(turn_far_share)
+            turn = jnp.isin(commands_lib.command_to_head(batch["command"]), jnp.asarray(SEARCH_HEADS))
+            target = jnp.where(turn[:, None], turn_target, target)
+            valid = jnp.where(turn, turn_valid, valid)
         if cfg.get("straight_ground_share", 0.0) > 0:
             target, valid = straight_look_target(
                 target, valid, batch["look"], batch["command"], pooling, cfg.look_sharpness,
@@ -309,6 +317,12 @@ def check_attention_loss(config):
         share = float(cfg.get(name, 0.0))
         if not 0 <= share <= 1:
             raise errors.ConfigError(f"config.attention_loss.{name}={share}: expected a share in [0, 1]")
+    turn_far_share = float(cfg.get("turn_far_share", -1.0))
+    if not (turn_far_share == -1 or 0 <= turn_far_share <= 1):
+        raise errors.ConfigError(
+            f"config.attention_loss.turn_far_share={turn_far_share}: expected a share in [0, 1], "
+            "or -1 (the turn commands' frames take look_far_share)"
+        )
     ground = float(cfg.get("straight_ground_share", 0.0))
     if ground > 0 and not cfg.get("look_weight", 0.0) > 0:
         raise errors.ConfigError(

@@ -272,6 +272,38 @@ def test_attention_terms_use_the_look_map_only_when_asked():
         losses.check_attention_loss(c)
 
 
+def test_turn_far_share_gives_the_turn_commands_frames_their_own_target():
+    spec = _spec()
+    c = paper.get_config()
+    c.attention_loss.look_weight = 1.0
+    look_map = _planted_look(3)
+    commands = jnp.array([2, 3, 4])  # follow lane, left, right
+    batch = {"look": look_map, "has_look": jnp.ones(3, bool), "command": commands}
+    alpha = jax.nn.softmax(jax.random.normal(jax.random.key(3), (3, 4, 48)))
+    outputs = {"attention_all": alpha, "attention": alpha[:, 0]}
+    pooling = losses.look_pooling(spec.boxes_image, spec.image_hw)
+    a = c.attention_loss
+
+    def target(far):
+        return losses.look_target(
+            look_map, batch["has_look"], pooling, a.look_sharpness, a.look_agent_share, far
+        )
+
+    (base, valid), (near, _) = target(a.look_far_share), target(0.0)
+    assert a.turn_far_share == -1  # the paper: look_far_share on every frame
+    plain = float(losses.attention_terms(c, outputs, batch, spec)["look"])
+    np.testing.assert_allclose(plain, float(losses.look_loss(alpha[:, 0], base, valid)), rtol=1e-5)
+    c.attention_loss.turn_far_share = 0.0
+    losses.check_attention_loss(c)
+    mixed = float(losses.attention_terms(c, outputs, batch, spec)["look"])
+    want = jnp.concatenate([base[:1], near[1:]])  # the follow frame keeps its target
+    np.testing.assert_allclose(mixed, float(losses.look_loss(alpha[:, 0], want, valid)), rtol=1e-5)
+    assert abs(mixed - plain) > 1e-3
+    c.attention_loss.turn_far_share = 1.5
+    with pytest.raises(errors.ConfigError, match="turn_far_share=1.5: expected a share in .0, 1., or -1"):
+        losses.check_attention_loss(c)
+
+
 def test_look_agent_repeat_weighs_the_frames_that_show_the_road_user_on_the_route():
     spec = _spec()
     c = paper.get_config()
