@@ -169,9 +169,11 @@ def get_config(arg=None):
     c.attention_loss.turn_far_share = -1.0  # on turn-command frames; -1: look_far_share
     c.attention_loss.look_agent_repeat = 1.0  # a frame with the road user on the route, in the mean
     # search_weight * KL(t || alpha) of the left and right heads on follow-lane frames, t the
-    # look target with search_far_share of the route's share on its far part (training only).
+    # look target with search_far_share of the route's share on its far part (training only),
+    # sharpened by search_sharpness (-1: look_sharpness).
     c.attention_loss.search_weight = 0.0
     c.attention_loss.search_far_share = 0.5
+    c.attention_loss.search_sharpness = -1.0
     # On straight-command frames, this share of the look target on the right sidewalk and the
     # lane markings (losses.ground_target; needs data.sim.look_ground), the paper's claim (d).
     c.attention_loss.straight_ground_share = 0.0

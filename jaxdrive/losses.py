@@ -225,7 +225,8 @@ def attention_terms(config, outputs, batch=None, spec=None):
     straight_ground_share of that target is `ground_target`'s (the right sidewalk
     and the lane markings). search_weight scales `search_loss`: on
     follow-lane frames, the turn heads towards the look target with search_far_share
-    of the route's share on its far part (the look target's other shapes).
+    of the route's share on its far part and search_sharpness as its sharpness (absent or
+    -1: look_sharpness; a lower one spreads the target wider, the paper's claim (c)).
     """
     terms = {}
     cfg = config.get("attention_loss")
@@ -235,9 +236,10 @@ def attention_terms(config, outputs, batch=None, spec=None):
     if any(cfg.get(name, 0.0) > 0 for name in ("look_weight", "search_weight")):
         pooling = look_pooling(spec.boxes_image, spec.image_hw)
 
-    def target_with(far_share):  # the batch's look target, with this share on the far route
+    def target_with(far_share, sharpness=None):  # this far-route share; None: look_sharpness
+        sharpness = cfg.look_sharpness if sharpness is None else sharpness
         return look_target(
-            batch["look"], batch["has_look"], pooling, cfg.look_sharpness, cfg.look_agent_share, far_share
+            batch["look"], batch["has_look"], pooling, sharpness, cfg.look_agent_share, far_share
         )
 
     if cfg.get("look_weight", 0.0) > 0:
@@ -257,7 +259,10 @@ def attention_terms(config, outputs, batch=None, spec=None):
         weight = 1.0 + (cfg.get("look_agent_repeat", 1.0) - 1.0) * agent_frames(batch["look"])
         terms["look"] = cfg.look_weight * look_loss(outputs["attention"], target, valid, weight)
     if cfg.get("search_weight", 0.0) > 0:
-        target, valid = target_with(cfg.search_far_share)
+        search_sharpness = cfg.get("search_sharpness", -1.0)
+        target, valid = target_with(
+            cfg.search_far_share, search_sharpness if search_sharpness >= 0 else cfg.look_sharpness
+        )
         terms["search"] = cfg.search_weight * search_loss(alpha, batch["command"], target, valid)
     if cfg.get("balance_weight", 0.0) > 0:
         terms["balance"] = cfg.balance_weight * attention_balance(alpha)
@@ -317,6 +322,12 @@ def check_attention_loss(config):
         share = float(cfg.get(name, 0.0))
         if not 0 <= share <= 1:
             raise errors.ConfigError(f"config.attention_loss.{name}={share}: expected a share in [0, 1]")
+    search_sharpness = float(cfg.get("search_sharpness", -1.0))
+    if not (search_sharpness == -1 or search_sharpness >= 0):
+        raise errors.ConfigError(
+            f"config.attention_loss.search_sharpness={search_sharpness}: expected a sharpness >= 0, "
+            "or -1 (the search target takes look_sharpness)"
+        )
     turn_far_share = float(cfg.get("turn_far_share", -1.0))
     if not (turn_far_share == -1 or 0 <= turn_far_share <= 1):
         raise errors.ConfigError(

@@ -304,6 +304,39 @@ def test_turn_far_share_gives_the_turn_commands_frames_their_own_target():
         losses.check_attention_loss(c)
 
 
+def test_search_sharpness_sharpens_only_the_turn_heads_search_target():
+    spec = _spec()
+    c = paper.get_config()
+    c.attention_loss.look_weight = 1.0
+    c.attention_loss.search_weight = 0.5
+    look_map = _planted_look(3)
+    commands = jnp.array([2, 2, 3])  # follow lane twice, then left
+    batch = {"look": look_map, "has_look": jnp.ones(3, bool), "command": commands}
+    alpha = jax.nn.softmax(jax.random.normal(jax.random.key(5), (3, 4, 48)))
+    outputs = {"attention_all": alpha, "attention": alpha[:, 0]}
+    pooling = losses.look_pooling(spec.boxes_image, spec.image_hw)
+    a = c.attention_loss
+
+    def search(sharpness):
+        target, valid = losses.look_target(
+            look_map, batch["has_look"], pooling, sharpness, a.look_agent_share, a.search_far_share
+        )
+        return 0.5 * float(losses.search_loss(alpha, commands, target, valid))
+
+    assert a.search_sharpness == -1  # the paper: the search target takes look_sharpness
+    plain = losses.attention_terms(c, outputs, batch, spec)
+    np.testing.assert_allclose(float(plain["search"]), search(a.look_sharpness), rtol=1e-5)
+    c.attention_loss.search_sharpness = 2.0
+    losses.check_attention_loss(c)
+    wide = losses.attention_terms(c, outputs, batch, spec)
+    np.testing.assert_allclose(float(wide["search"]), search(2.0), rtol=1e-5)
+    assert abs(float(wide["search"]) - float(plain["search"])) > 1e-3
+    np.testing.assert_allclose(float(wide["look"]), float(plain["look"]), rtol=1e-6)  # look unchanged
+    c.attention_loss.search_sharpness = -2.0
+    with pytest.raises(errors.ConfigError, match="search_sharpness=-2.0: expected a sharpness >= 0, or -1"):
+        losses.check_attention_loss(c)
+
+
 def test_look_agent_repeat_weighs_the_frames_that_show_the_road_user_on_the_route():
     spec = _spec()
     c = paper.get_config()
