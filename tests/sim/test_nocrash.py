@@ -334,3 +334,31 @@ def test_a_ring_of_vehicles_waiting_for_each_other_opens_in_nocrash_only():
     ring = np.asarray(traffic.gaps(look, xy, jnp.ones(3, bool), *nobody)[0])
     kept = np.asarray(traffic.gaps(look, xy, jnp.ones(3, bool), *nobody, break_rings=True)[0])
     assert np.isfinite(ring).all() and np.array_equal(kept, ring)
+
+
+def test_collisions_reads_the_speeds_before_a_hit_and_the_experts_warning():
+    from jaxdrive.evaluation import collisions
+
+    sc = _crossing_pedestrian(_alone(), 15.0, 12.0).replace(timeout_steps=jnp.int32(250))
+    scenarios, keys = jax.tree.map(lambda x: x[None], sc), jax.random.PRNGKey(2)[None]
+
+    def never_brakes(params, states):  # straight on at the cruise speed, whatever is ahead
+        return jnp.zeros_like(states.speed), states.scenario.cruise_speed, None, None
+
+    ids = [("regular", "town1", 1, 0)]
+    (hit,) = collisions.before_collisions(collisions.drive_recorded(never_brakes, None, scenarios, keys), ids)
+    cruise = float(sc.cruise_speed) * 3.6
+    assert hit["kind"] == "pedestrian" and hit["step"] > 3 * collisions.STEPS_PER_S
+    np.testing.assert_allclose(hit["speed_kmh"], cruise, rtol=0.02)  # it never slowed
+    np.testing.assert_allclose(hit["driver_target_kmh"], cruise, rtol=1e-5)
+    expert_at_hit, *_, expert_3s_before = hit["expert_target_kmh"]
+    assert expert_at_hit < 0.5 * cruise and expert_3s_before > 0.5 * cruise  # it would have braked
+    assert collisions.WARNED_S <= hit["expert_warning_s"] < 3.0
+    summary = collisions.summarise([hit], 1)
+    assert summary["kinds"]["pedestrian"] | {"mean_speed_kmh": None} == {
+        "collisions": 1, "mean_speed_kmh": None, "expert_warned": 1, "car_slowed": 0,
+    }  # fmt: skip
+    assert "| regular town1 w1 #0 | pedestrian |" in collisions.markdown(summary, [hit], "t")
+    # The expert itself stops short of the pedestrian: nothing to report.
+    records = collisions.drive_recorded(closed_loop.expert_policy(), None, scenarios, keys)
+    assert collisions.before_collisions(records, ids) == []
