@@ -86,6 +86,10 @@ def get_config(arg=None):
     c.control_loss.brake_weight = 0.1
     c.control_loss.speed_weight = 0.1
     c.control_loss.target_speed_weight = 1.0
+    # A frame whose target-speed label is under slow_below_kmh while the measured speed is not
+    # (the expert braking) counts slow_repeat times in the target speed's mean (1: as any frame).
+    c.control_loss.slow_repeat = 1.0
+    c.control_loss.slow_below_kmh = 5.0
 
     c.data = ml_collections.ConfigDict()
     # 'corl2017': a folder of CoRL2017 files (corl2017_dir); 'synthetic':

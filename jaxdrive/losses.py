@@ -33,7 +33,9 @@ def control_terms(config, outputs, batch, spec):
     columns), scaled by config.control_loss.throttle_weight and brake_weight
     (or, for controls 'steer_target_speed', of its target speed against the
     expert's, in units of spec.speed_scale, over the frames that have one,
-    scaled by target_speed_weight), and of CILRS's speed branch against the
+    scaled by target_speed_weight; a frame whose label is under slow_below_kmh
+    while the measured speed is not, the expert braking, counts slow_repeat
+    times in that mean, 1: as any frame), and of CILRS's speed branch against the
     measured speed in units of spec.speed_scale, scaled by speed_weight. The
     steer's term stays the paper's, weight 1.
     """
@@ -44,6 +46,9 @@ def control_terms(config, outputs, batch, spec):
     terms = {"speed": cfg.speed_weight * jnp.mean(((outputs["speed_pred"] - batch["speed"]) / scale) ** 2)}
     if spec.controls == "steer_target_speed":
         valid = batch["has_target_speed"].astype(jnp.float32)
+        below = cfg.get("slow_below_kmh", 5.0)
+        slow = (batch["target_speed"] < below) & (batch["speed"] >= below)  # km/h both
+        valid = valid * (1.0 + (cfg.get("slow_repeat", 1.0) - 1.0) * slow)
         se = ((outputs["target_speed"] - batch["target_speed"]) / scale) ** 2
         terms["target_speed"] = (
             cfg.get("target_speed_weight", 1.0) * jnp.sum(se * valid) / jnp.maximum(valid.sum(), 1.0)
@@ -285,8 +290,14 @@ def check_control_loss(config):
     cfg = config.get("control_loss")
     if cfg is None:
         return
-    weights = ("throttle_weight", "brake_weight", "speed_weight", "target_speed_weight")
+    weights = ("throttle_weight", "brake_weight", "speed_weight", "target_speed_weight", "slow_below_kmh")
     _check_not_negative(cfg, "control_loss", weights)
+    slow_repeat = float(cfg.get("slow_repeat", 1.0))
+    if not slow_repeat >= 1:
+        raise errors.ConfigError(
+            f"config.control_loss.slow_repeat={slow_repeat}: expected a count >= 1 "
+            "(1: a frame of the expert slowing counts as any frame)"
+        )
 
 
 # The config.attention_loss weights of the terms that shape the attention (`attention_terms`).

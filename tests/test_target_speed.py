@@ -84,6 +84,36 @@ def test_the_target_speed_term_counts_only_frames_with_a_label_and_is_weighted(t
         config_checks.check_config(target_config)
 
 
+def test_slow_repeat_counts_the_frames_of_the_expert_slowing_more_in_the_target_speed(target_config):
+    predictor, params = models.create(target_config, jax.random.key(1))
+    rng = np.random.default_rng(1)
+    batch = {
+        "frames": jnp.asarray(_frames(6)),
+        "command": jnp.asarray(CODES[rng.integers(0, 4, 6)]),
+        "speed": jnp.asarray([8.0, 6.0, 5.0, 3.0, 10.0, 10.0]),  # km/h, measured
+    }
+    out = predictor.predict(params, batch["frames"], batch["command"], speed=batch["speed"])
+    # Under 5 km/h while the car is not: the first three (the fourth is slow already).
+    label = np.array([0.0, 2.0, 4.9, 0.0, 9.0, 10.0], np.float32)
+    batch |= {"target_speed": jnp.asarray(label), "has_target_speed": jnp.ones(6, bool)}
+    se = ((np.asarray(out["target_speed"]) - label) / predictor.spec.speed_scale) ** 2
+
+    def term():
+        return float(losses.control_terms(target_config, out, batch, predictor.spec)["target_speed"])
+
+    assert target_config.control_loss.slow_repeat == 1  # the paper's: every frame alike
+    np.testing.assert_allclose(term(), se.mean(), rtol=1e-5)
+    target_config.control_loss.slow_repeat = 4.0
+    weight = np.array([4, 4, 4, 1, 1, 1], np.float32)
+    np.testing.assert_allclose(term(), (weight * se).sum() / weight.sum(), rtol=1e-5)
+    target_config.control_loss.slow_below_kmh = 9.5  # only the 9 km/h label at 10 km/h is under it
+    weight = np.array([1, 1, 1, 1, 4, 1], np.float32)  # the others drive under 9.5 already
+    np.testing.assert_allclose(term(), (weight * se).sum() / weight.sum(), rtol=1e-5)
+    target_config.control_loss.slow_repeat = 0.5
+    with pytest.raises(errors.ConfigError, match=r"control_loss.slow_repeat=0.5: expected a count >= 1"):
+        config_checks.check_config(target_config)
+
+
 @pytest.mark.slow
 def test_training_learns_the_target_speed_from_the_measured_speed(target_config):
     target_config.learning_rate = 1e-3
