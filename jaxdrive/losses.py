@@ -241,8 +241,8 @@ def attention_terms(config, outputs, batch=None, spec=None):
     if any(cfg.get(name, 0.0) > 0 for name in ("look_weight", "search_weight")):
         pooling = look_pooling(spec.boxes_image, spec.image_hw)
 
-    def target_with(far_share, sharpness=None):  # this far-route share; None: look_sharpness
-        sharpness = cfg.look_sharpness if sharpness is None else sharpness
+    def target_with(far_share, sharpness=-1.0):  # this far-route share; sharpness -1: look_sharpness
+        sharpness = cfg.look_sharpness if sharpness < 0 else sharpness
         return look_target(
             batch["look"], batch["has_look"], pooling, sharpness, cfg.look_agent_share, far_share
         )
@@ -264,10 +264,7 @@ def attention_terms(config, outputs, batch=None, spec=None):
         weight = 1.0 + (cfg.get("look_agent_repeat", 1.0) - 1.0) * agent_frames(batch["look"])
         terms["look"] = cfg.look_weight * look_loss(outputs["attention"], target, valid, weight)
     if cfg.get("search_weight", 0.0) > 0:
-        search_sharpness = cfg.get("search_sharpness", -1.0)
-        target, valid = target_with(
-            cfg.search_far_share, search_sharpness if search_sharpness >= 0 else cfg.look_sharpness
-        )
+        target, valid = target_with(cfg.search_far_share, cfg.get("search_sharpness", -1.0))
         terms["search"] = cfg.search_weight * search_loss(alpha, batch["command"], target, valid)
     if cfg.get("balance_weight", 0.0) > 0:
         terms["balance"] = cfg.balance_weight * attention_balance(alpha)

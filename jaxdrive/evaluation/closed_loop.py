@@ -159,6 +159,15 @@ def episode_results(states, ids):
     return [_result(outcome, b, episode) for b, episode in enumerate(ids)]
 
 
+def same_shapes(scenarios):
+    """Positions of the scenarios grouped by their arrays' shapes, each group in order (NoCrash's
+    traffic levels pad to their own counts, so each level is a compiled loop of its own)."""
+    parts = {}
+    for i, scenario in enumerate(scenarios):
+        parts.setdefault(tuple(np.shape(x) for x in jax.tree.leaves(scenario)), []).append(i)
+    return list(parts.values()) or [[]]
+
+
 def build_scenarios(groups, seed=0, cruise_speed=None):
     """(stacked scenarios [N], ids [(task, town, weather, index)]) for suite groups, the expert
     cruising at `cruise_speed` km/h (None: the default, 10)."""

@@ -2,8 +2,9 @@
 
 A NoCrash failure says that the car hit a pedestrian; it does not say whether
 the driver braked late or never, or whether braking could have saved it. This
-re-drives episodes (the closed loop's own scenarios and keys, so the drives of
-`make eval`) and computes, on every state the driver meets, the simulator's
+re-drives episodes on the closed loop's own scenarios and keys (those of `make
+eval`; the model's outputs can differ in their last bits with the batch's
+order, so over a long episode a drive can part from `make eval`'s) and computes, on every state the driver meets, the simulator's
 expert's target speed beside it. At each episode's first contact it reads, at
 the hit and 1, 2 and 3 s before: the car's speed, the driver's own target speed
 (for a target-speed driver) and the expert's. The expert's warning time is how
@@ -47,9 +48,12 @@ def _drive_chunk(policy, params, states, length):
             "driver_target": jnp.broadcast_to(driver_target, s.speed.shape),
             "expert_target": jax.vmap(expert.target_speed)(s),
             "cruise": s.scenario.cruise_speed,
-            "collisions": jnp.stack([s.collisions_vehicle, s.collisions_pedestrian, s.collisions_other], -1),
         }
-        return jax.vmap(env.step)(s, steer, drive), record
+        new = jax.vmap(env.step)(s, steer, drive)
+        record["collisions"] = jnp.stack(
+            [new.collisions_vehicle, new.collisions_pedestrian, new.collisions_other], -1
+        )  # after the step: the first row that shows a contact is the step that made it
+        return new, record
 
     return jax.lax.scan(body, states, None, length=length)
 
@@ -58,8 +62,9 @@ def drive_recorded(policy, params, scenarios, keys, chunk=100):
     """Drives stacked `scenarios` [B] to their end under `policy` (closed_loop's signature).
 
     Returns per-step records, numpy [T, B]: speed, driver_target (m/s; NaN for
-    a driver that sets its own pedals), expert_target (m/s), cruise (m/s) and
-    collisions [T, B, 3] (the vehicle, pedestrian and static counters so far, before the step).
+    a driver that sets its own pedals), expert_target (m/s), cruise (m/s), each on the
+    state before the step, and collisions [T, B, 3] (the vehicle, pedestrian and static
+    counters after it).
     """
     states = jax.jit(jax.vmap(env.reset))(keys, scenarios)
     longest = int(np.max(np.asarray(scenarios.timeout_steps)))
@@ -69,9 +74,6 @@ def drive_recorded(policy, params, scenarios, keys, chunk=100):
         states, record = _drive_chunk(policy, params, states, length)
         records.append(jax.device_get(record))
         steps += length
-    # One more record, of the final states (a step of a finished episode changes nothing): the
-    # counters of a contact in the last step driven.
-    records.append(jax.device_get(_drive_chunk(policy, params, states, 1)[1]))
     return {name: np.concatenate([r[name] for r in records]) for name in records[0]}
 
 
@@ -80,13 +82,12 @@ def before_collisions(records, ids):
     (`drive_recorded`): its kind, step, and the speeds (km/h) at LOOKBACK_S before it."""
     out = []
     for b, episode in enumerate(ids):
-        counts = records["collisions"][:, b]  # [T, 3], before each step
+        counts = records["collisions"][:, b]  # [T, 3], after each step
         hit = np.nonzero(counts.sum(-1) > 0)[0]
         if not len(hit):
             continue
-        after = int(hit[0])  # the first state whose counters show the contact
-        step = after - 1  # the step that made it
-        kind = KINDS[int(np.argmax(counts[after] > 0))]
+        step = int(hit[0])  # the step that made the contact
+        kind = KINDS[int(np.argmax(counts[step] > 0))]
 
         def read(name, step=step, b=b):  # km/h at LOOKBACK_S before the contact
             return [round(float(records[name][max(step - s * STEPS_PER_S, 0), b]) * 3.6, 2)
@@ -162,18 +163,11 @@ def markdown(summary, collisions, title):
     return "\n".join(lines) + "\n"
 
 
-def _same_shapes(scenarios):
-    groups = {}
-    for i, scenario in enumerate(scenarios):
-        groups.setdefault(tuple(np.shape(x) for x in jax.tree.leaves(scenario)), []).append(i)
-    return list(groups.values())
-
-
 def collisions_of(policy, params, ids, cruise_speed=None, seed=0, batch=64):
     """(collisions, summary) of episodes `ids` driven by `policy`, `batch` at a time."""
     scenarios = [sim_scenarios.with_cruise_speed(suites.episode_scenario(i, seed), cruise_speed) for i in ids]
     found = []
-    for group in _same_shapes(scenarios):
+    for group in closed_loop.same_shapes(scenarios):
         for start in range(0, len(group), batch):
             part = group[start : start + batch]
             stacked = jax.tree.map(jnp.asarray, sim_scenarios.stack([scenarios[i] for i in part]))

@@ -220,7 +220,7 @@ def drive_episodes(policy, params, ids, batch_episodes, seed=0, on_results=None,
         if on_results is not None:
             on_results(finished)
 
-    parts = _same_shapes(scenarios)
+    parts = closed_loop.same_shapes(scenarios)
     results, part_stats = [None] * len(ids), []
     for part in parts:
         part_keys = keys if len(parts) == 1 else keys[np.asarray(part)]
@@ -240,14 +240,6 @@ def drive_episodes(policy, params, ids, batch_episodes, seed=0, on_results=None,
         # Share of the computed slot-steps that drove an episode (the rest: finished slots waiting).
         "busy": stats["frames"] / stats["slot_frames"] if stats["slot_frames"] else 0.0,
     }
-
-
-def _same_shapes(scenarios):
-    """Positions of the scenarios grouped by their arrays' shapes, each group in order."""
-    parts = {}
-    for i, scenario in enumerate(scenarios):
-        parts.setdefault(tuple(np.shape(x) for x in jax.tree.leaves(scenario)), []).append(i)
-    return list(parts.values()) or [[]]
 
 
 def _merged(part_stats):
