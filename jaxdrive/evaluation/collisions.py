@@ -4,8 +4,9 @@ A NoCrash failure says that the car hit a pedestrian; it does not say whether
 the driver braked late or never, or whether braking could have saved it. This
 re-drives episodes on the closed loop's own scenarios and keys (those of `make
 eval`; the model's outputs can differ in their last bits with the batch's
-order, so over a long episode a drive can part from `make eval`'s) and computes, on every state the driver meets, the simulator's
-expert's target speed beside it. At each episode's first contact it reads, at
+order, so over a long episode a drive can part from `make eval`'s) and
+computes, on every state the driver meets, the simulator's expert's target
+speed beside it. At each episode's first contact it reads, at
 the hit and 1, 2 and 3 s before: the car's speed, the driver's own target speed
 (for a target-speed driver) and the expert's. The expert's warning time is how
 long its target had stayed under half its cruise speed before the hit: a
